@@ -1,0 +1,42 @@
+# Two commands: `make demo` and `make test`. Each sets up what is missing, then runs.
+# A second run skips what is done: the venv install is keyed on a stamp newer than its inputs.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.limrsf-installed
+# Debian packages the project needs at run time (open3d needs libusb and GL, OpenMP for open3d/kiss-icp).
+DEB_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libglib2.0-0
+
+.PHONY: demo test setup system-deps clean bench
+
+demo: setup
+	$(PY) -m limrsf demo
+
+test: setup
+	$(PY) -m pytest -q
+
+setup: system-deps $(STAMP)
+
+system-deps:
+	@missing=$$(for p in $(DEB_PACKAGES); do dpkg-query -W -f='$${Status}\n' $$p 2>/dev/null | grep -q 'install ok installed' || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+		echo "installing Debian packages:$$missing"; \
+		if [ "$$(id -u)" -ne 0 ]; then echo "error: need root to apt-get install$$missing" >&2; exit 2; fi; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing >/dev/null; \
+	fi
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): $(PY) requirements.lock pyproject.toml
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.lock
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+bench: setup
+	$(PY) bench/run_all.py
+
+clean:
+	rm -rf $(VENV) out build dist *.egg-info

@@ -1,0 +1,99 @@
+"""Benchmark: decode Ouster pcaps with limrsf's numpy decoder and with ouster-sdk 1.0.1, in the same run.
+
+Generates a simulated OS0-32 1024x20 capture (default 100 frames, RNG19_RFL8_SIG16_NIR16) with
+`write_frames` in a temporary folder, plus the real OS0-32 capture if present, and prints a markdown table
+of points/s (pixels decoded into frames with xyz, H x W per frame) and the ratio against the OS0-32
+real-time rate at 1024x20 (32 x 1024 x 20 = 655,360 points/s). Target: >= 3.3 M points/s on one core.
+
+    .venv/bin/python bench/bench_ouster_decode.py [--frames N] [--profile PROFILE] [--repeat R]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from limrsf.drivers import ouster, ouster_geometry
+from limrsf.drivers.ouster_meta import os0_32_meta
+from limrsf.frames import LidarFrame
+
+REALTIME_1024x20 = 32 * 1024 * 20  # points/s of an OS0-32 in 1024x20
+TARGET = 3.3e6
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ouster-real" / "OS-0-32-U1_v2.2.0_1024x10.pcap"
+
+
+def simulated_frames(meta, n: int, seed: int = 0):
+    """n staggered frames with random ranges (10 % no return) and a few invalid columns."""
+    rng = np.random.default_rng(seed)
+    h, w = meta.shape
+    dt = 1e9 / meta.rate_hz / w
+    for i in range(n):
+        r = rng.integers(300, 120_000, (h, w), dtype=np.uint32)
+        r[rng.random((h, w)) < 0.1] = 0
+        valid = np.ones(w, bool)
+        valid[rng.choice(w, 8, replace=False)] = False
+        r[:, ~valid] = 0
+        ts = (10**12 + (i * w + np.arange(w)) * dt).astype(np.int64)
+        u16 = lambda hi: rng.integers(0, hi, (h, w)).astype(np.uint16)  # noqa: E731
+        yield LidarFrame(i, ts, r, u16(256), u16(4000), u16(4000), valid, ouster_geometry.xyz(meta, r), {})
+
+
+def time_reader(pcap: Path, meta_json: Path, backend: str, repeat: int) -> tuple[float, int, int]:
+    """(best seconds, frames, points) over `repeat` full passes."""
+    best, frames, points = float("inf"), 0, 0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        frames = points = 0
+        for f in ouster.read_frames(pcap, meta_json, backend=backend):
+            frames += 1
+            points += f.range_mm.size
+        best = min(best, time.perf_counter() - t0)
+    return best, frames, points
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--profile", default="RNG19_RFL8_SIG16_NIR16")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args(argv)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        meta = os0_32_meta(1024, 20, args.profile)
+        pcap, js = Path(tmp) / "sim.pcap", Path(tmp) / "sim.json"
+        t0 = time.perf_counter()
+        n_pk = ouster.write_frames(pcap, js, simulated_frames(meta, args.frames), meta)
+        t_write = time.perf_counter() - t0
+        print(f"wrote {args.frames} frames, {n_pk} packets ({pcap.stat().st_size / 1e6:.1f} MB) in {t_write:.2f} s "
+              f"({args.frames * meta.columns * meta.pixels_per_column / t_write / 1e6:.2f} M points/s encoded)")
+        captures = [(f"simulated 1024x20 {args.profile}, {args.frames} frames", pcap, js)]
+        if REAL.is_file():
+            captures.append(("real OS0-32 1024x10 DUAL, 1 frame", REAL, REAL.with_suffix(".json")))
+        for name, p, j in captures:
+            for backend in ("numpy", "sdk"):
+                sec, frames, points = time_reader(p, j, backend, args.repeat)
+                rows.append((name, backend, frames, points, sec, points / sec))
+    print()
+    print("| capture | reader | frames | points | best time (s) | points/s | x real time (655,360 pts/s) |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for name, backend, frames, points, sec, pps in rows:
+        print(f"| {name} | {backend} | {frames} | {points:,} | {sec:.4f} | {pps / 1e6:.2f} M | "
+              f"{pps / REALTIME_1024x20:.1f} |")
+    ours = [r for r in rows if r[1] == "numpy"][0]
+    sdk = [r for r in rows if r[1] == "sdk"][0]
+    print()
+    print(f"numpy / sdk speed on the simulated capture: {ours[5] / sdk[5]:.2f}; "
+          f"target {TARGET / 1e6:.1f} M points/s: {'met' if ours[5] >= TARGET else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""limrsf.datasets."""

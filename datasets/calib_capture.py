@@ -1,0 +1,203 @@
+"""Synthetic calibration captures: a chessboard or ChArUco board held at varied poses in front of the static rig.
+
+For each view the camera image (board edges anti-aliased) and the LiDAR frame are simulated in the same room,
+and the truth is kept: the board pose and its corners in the board, LiDAR and pixel frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from limrsf.boards import BoardSpec
+from limrsf.camera import CameraModel
+from scipy.ndimage import binary_dilation
+
+from limrsf.datasets.camera_sim import expose, subpixel_rays
+from limrsf.datasets.scene import Scene, SceneBuilder, merge
+from limrsf.datasets.textures import Material, board_albedo
+from limrsf.transforms import apply, euler_deg, invert, make_transform
+
+BOARD_TEXELS_PER_M = 4000.0  # board image resolution: a quarter millimetre per texel
+BOARD_THICKNESS_M = 0.006
+EDGE_CONTRAST = 0.08  # albedo step between neighbours that marks a pixel for supersampling
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """The truth of one calibration view."""
+
+    T_camera_board: np.ndarray
+    T_lidar_board: np.ndarray
+    corners_board: np.ndarray  # (N, 3) in OpenCV id order
+    corners_lidar: np.ndarray  # (N, 3)
+    corners_px: np.ndarray  # (N, 2) true (distorted) pixel positions
+    outer_lidar: np.ndarray  # (4, 3) the plate's outer corners in the LiDAR frame
+
+
+def board_texels_per_m(spec: BoardSpec) -> float:
+    """Texel density near BOARD_TEXELS_PER_M giving whole texels per square."""
+    return round(spec.square_m * BOARD_TEXELS_PER_M) / spec.square_m
+
+
+def board_scene(spec: BoardSpec, texture, T_map_board: np.ndarray, element_size_m: float) -> Scene:
+    """The board as a thin plate: printed face at board z = 0, backed by a plain plate."""
+    b = SceneBuilder(element_size_m)
+    obj = b.new_object(f"board_{spec.kind}")
+    b.board_images[obj] = texture
+    oc = apply(T_map_board, spec.outer_corners())
+    ex, ey = oc[1] - oc[0], oc[3] - oc[0]
+    ez = T_map_board[:3, 2] * BOARD_THICKNESS_M
+    origin = T_map_board[:3, 3]
+    b.quad(oc[0], ex, ey, Material.BOARD, obj, tex_origin=origin)
+    back = b.new_object(f"board_{spec.kind}_back")
+    b.quad(oc[0] + ez, ey, ex, Material.BOARD_BACK, back)
+    for p, e in ((oc[0], ex), (oc[1], ey), (oc[2], -ex), (oc[3], -ey)):
+        b.quad(p, e, ez, Material.BOARD_BACK, back)
+    return b.build()
+
+
+def sample_board_poses(
+    spec: BoardSpec,
+    cam: CameraModel,
+    T_map_camera: np.ndarray,
+    room: Scene,
+    n: int,
+    rng: np.random.Generator,
+    distance_m: tuple[float, float] = (0.9, 2.6),
+    max_tilt_deg: float = 35.0,
+    margin_px: float = 25.0,
+    max_tries: int = 20000,
+) -> list[np.ndarray]:
+    """`n` poses T_camera_board: the whole board inside the image, clear of the room and not hidden by it."""
+    rc = room.raycasting_scene()
+    import open3d as o3d
+
+    w, h = spec.outer_size_m
+    centre = np.array([spec.pattern_size_m[0] / 2, spec.pattern_size_m[1] / 2, 0.0])
+    probe = np.array([[x, y, 0.0] for x in np.linspace(-spec.margin, w - spec.margin, 5) for y in np.linspace(-spec.margin, h - spec.margin, 5)])
+    poses: list[np.ndarray] = []
+    for _ in range(max_tries):
+        if len(poses) == n:
+            break
+        depth = rng.uniform(*distance_m)
+        u, v = rng.uniform(0, cam.width), rng.uniform(0, cam.height)
+        ray = np.append(cam.undistort_points(np.array([[u, v]]))[0], 1.0)
+        R = euler_deg(*rng.uniform(-max_tilt_deg, max_tilt_deg, 2), rng.uniform(-20, 20))
+        T = make_transform(R, ray * depth - R @ centre)
+        uv, front = cam.project(apply(T, spec.outer_corners()))
+        if not front.all() or np.any(uv < margin_px) or np.any(uv[:, 0] > cam.width - margin_px) or np.any(uv[:, 1] > cam.height - margin_px):
+            continue
+        # Facing the camera: the printed face (-z of the board) points towards it.
+        if np.dot(T[:3, 2], T[:3, 3]) <= 0:
+            continue
+        pts_map = apply(T_map_camera @ T, probe)
+        if np.min(rc.compute_distance(o3d.core.Tensor(pts_map.astype(np.float32))).numpy()) < 0.08:
+            continue
+        o = T_map_camera[:3, 3]
+        d = pts_map - o
+        dist = np.linalg.norm(d, axis=1)
+        rays = np.hstack([np.tile(o, (len(d), 1)), d / dist[:, None]]).astype(np.float32)
+        t_hit = rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        if np.any(t_hit < dist + 0.02):
+            continue
+        poses.append(T)
+    if len(poses) < n:
+        raise RuntimeError(f"could place only {len(poses)} of {n} board views in the room")
+    return poses
+
+
+def view_truth(spec: BoardSpec, cam: CameraModel, T_camera_lidar: np.ndarray, T_camera_board: np.ndarray) -> BoardView:
+    T_lidar_board = invert(T_camera_lidar) @ T_camera_board
+    cb = spec.corner_points()
+    uv, _ = cam.project(apply(T_camera_board, cb))
+    return BoardView(
+        T_camera_board, T_lidar_board, cb, apply(T_lidar_board, cb), uv, apply(T_lidar_board, spec.outer_corners())
+    )
+
+
+def scene_with_board(room: Scene, spec: BoardSpec, texture, T_map_board: np.ndarray, element_size_m: float) -> Scene:
+    return merge(room, board_scene(spec, texture, T_map_board, element_size_m))
+
+
+def board_mask(spec: BoardSpec, cam: CameraModel, T_camera_board: np.ndarray, pad_px: int = 4) -> np.ndarray:
+    """(H, W) bool: the pixels the board can cover (its outline projected densely, filled, padded)."""
+    import cv2
+
+    oc = spec.outer_corners()
+    t = np.linspace(0.0, 1.0, 60, endpoint=False)[:, None]
+    outline = np.concatenate([oc[k] + t * (oc[(k + 1) % 4] - oc[k]) for k in range(4)])
+    uv, _ = cam.project(apply(T_camera_board, outline))
+    mask = np.zeros((cam.height, cam.width), np.uint8)
+    cv2.fillPoly(mask, [np.round(uv).astype(np.int32)], 1)
+    return binary_dilation(mask.astype(bool), iterations=pad_px)
+
+
+def _board_samples(spec: BoardSpec, texture: tuple[np.ndarray, float, float], T_camera_board: np.ndarray,
+                   rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Albedo where camera-frame unit rays meet the board's printed face, and whether they do (ray-plane maths)."""
+    R, p0 = T_camera_board[:3, :3], T_camera_board[:3, 3]
+    n = R[:, 2]
+    denom = rays @ n
+    t = (p0 @ n) / np.where(np.abs(denom) < 1e-12, 1e-12, denom)
+    local = (rays * t[:, None] - p0) @ R  # board frame
+    oc = spec.outer_corners()
+    inside = (t > 0) & (local[:, 0] >= oc[0, 0]) & (local[:, 0] < oc[2, 0]) & (local[:, 1] >= oc[0, 1]) & (local[:, 1] < oc[2, 1])
+    img, ppm, margin = texture
+    col = np.clip(np.floor((local[:, 0] + margin) * ppm).astype(np.int64), 0, img.shape[1] - 1)
+    row = np.clip(np.floor((local[:, 1] + margin) * ppm).astype(np.int64), 0, img.shape[0] - 1)
+    return board_albedo(img[row, col]), inside
+
+
+def board_texture(spec: BoardSpec) -> tuple[np.ndarray, float, float]:
+    """(grey image, texels per metre, margin) of the board's print, as the renderer looks it up."""
+    ppm = board_texels_per_m(spec)
+    return spec.image(ppm), ppm, spec.margin
+
+
+def render_board_view(
+    spec: BoardSpec,
+    texture: tuple[np.ndarray, float, float],
+    cam: CameraModel,
+    pixel_rays: np.ndarray,
+    T_camera_board: np.ndarray,
+    background: np.ndarray,
+    rng: np.random.Generator,
+    noise_sigma_dn: float,
+    supersample: int,
+) -> np.ndarray:
+    """Image of one view: the static rig's background albedo with the board drawn in front of it.
+
+    The board is a plane, so its pixels are found by exact ray-plane intersection (no ray casting); pixels on an
+    edge of the print or of the board are supersampled with s x s rays. The pose sampler guarantees the room
+    hides no part of the board.
+    """
+    mask = board_mask(spec, cam, T_camera_board)
+    idx = np.flatnonzero(mask)
+    H, W = mask.shape
+    bg = background.reshape(-1, 3)
+    val, inside = _board_samples(spec, texture, T_camera_board, pixel_rays.reshape(-1, 3)[idx])
+    img = bg.copy()
+    img[idx] = np.where(inside[:, None], np.repeat(val[:, None], 3, axis=1), bg[idx])
+    if supersample > 1:
+        lum = np.zeros(H * W, np.float32)
+        lum[idx] = img[idx].mean(axis=1)
+        lum = lum.reshape(H, W)
+        step = np.zeros((H, W), bool)
+        dx = np.abs(np.diff(lum, axis=1)) > EDGE_CONTRAST
+        dy = np.abs(np.diff(lum, axis=0)) > EDGE_CONTRAST
+        step[:, 1:] |= dx
+        step[:, :-1] |= dx
+        step[1:, :] |= dy
+        step[:-1, :] |= dy
+        edge = np.flatnonzero(binary_dilation(step, iterations=1) & mask)
+        if len(edge):
+            s = supersample
+            offs = (np.arange(s) + 0.5) / s - 0.5
+            ou, ov = np.meshgrid(offs, offs)
+            sub_rays = subpixel_rays(pixel_rays, edge, np.column_stack([ou.ravel(), ov.ravel()]))
+            sval, sin = _board_samples(spec, texture, T_camera_board, sub_rays)
+            sub = np.where(sin[:, None], np.repeat(sval[:, None], 3, axis=1), np.repeat(bg[edge], s * s, axis=0))
+            img[edge] = sub.reshape(len(edge), s * s, 3).mean(axis=1)
+    return expose(img.reshape(H, W, 3), rng, noise_sigma_dn)

@@ -1,0 +1,256 @@
+"""`limrsf sim room`: a whole synthetic session folder with ground truth, in the real rig's file formats.
+
+Writes the session layout of design.md: the LiDAR walk as an Ouster pcap + metadata JSON, camera PNGs with
+`frames.csv`, calibration captures under `calib/`, and the truth under `gt/` (scene mesh, camera.yaml,
+extrinsics.yaml, trajectory.tum, coverage and blind-spot labels, calibration-board truth).
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from limrsf.boards import BoardSpec, parse_board
+from limrsf.camera import CameraModel, write_camera_yaml
+from limrsf.config import Config
+from limrsf.datasets.calib_capture import board_texture, render_board_view, sample_board_poses, scene_with_board, view_truth
+from limrsf.datasets.camera_sim import blackfly_s_model, render, render_albedo
+from limrsf.datasets.coverage import coverage_from_face_returns, save_coverage, write_labelled_points, write_scene_ply
+from limrsf.datasets.handheld import handheld_trajectory
+from limrsf.datasets.lidar_sim import simulate_frames
+from limrsf.datasets.room import Room, build_room
+from limrsf.drivers.ouster import write_frames
+from limrsf.drivers.ouster_meta import OusterMeta, os0_32_meta
+from limrsf.fileio import atomic_path
+from limrsf.progress import Progress
+from limrsf.rig import write_extrinsics_yaml
+from limrsf.session import image_name, write_frames_csv, write_image, write_session_yaml
+from limrsf.trajectory import Trajectory, write_tum
+from limrsf.transforms import R_CAMERA_LIDAR_NOMINAL, euler_deg, invert, make_transform
+
+CALIB_VIEW_SPACING_S = 2.0  # the board is moved between views
+CALIB_LEAD_S = 600.0  # calibration captured ten minutes before the walk
+GT_POINTS_PER_M2 = 400.0  # density of the labelled ground-truth surface samples
+TRAJECTORY_RATE_HZ = 200.0
+RENDER_THREADS = 2  # ray casting is threaded already; a second frame in flight keeps both cores busy in numpy
+PIXEL_RAY_GRID_STEP = 4  # exact ray every 4 px, interpolated between (error < 0.001 px)
+
+
+@dataclass
+class SimResult:
+    out: Path
+    lidar_frames: int
+    camera_frames: int
+    calib_views: dict[str, int]
+    blind_area_fraction: float
+    scene_faces: int
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def rig_extrinsic(cfg: Config) -> np.ndarray:
+    """The simulated rig's true T_camera_lidar: nominal axes, a small mount error, the camera offset."""
+    R = euler_deg(*cfg.sim.camera_mount_rpy_deg) @ R_CAMERA_LIDAR_NOMINAL
+    c = np.asarray(cfg.sim.camera_mount_xyz_m, dtype=float)
+    return make_transform(R, -R @ c)
+
+
+def _static(T: np.ndarray, t0: int, t1: int) -> Trajectory:
+    return Trajectory(np.array([t0, t1], dtype=np.int64), np.stack([T, T]))
+
+
+def simulate_room(out: str | Path, cfg: Config, seed: int = 0, small: bool = False, show_progress: bool = True) -> SimResult:
+    """Simulate the rig walking through the lab and write a session folder to `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    t_start = time.monotonic()
+    room = build_room(cfg.sim, small=small, seed=seed)
+    scene = room.scene
+    meta = os0_32_meta(cfg.lidar.columns, cfg.lidar.rate_hz, cfg.lidar.udp_profile)
+    cam = blackfly_s_model(cfg.camera)
+    T_camera_lidar = rig_extrinsic(cfg)
+    duration = cfg.sim.small_duration_s if small else cfg.sim.duration_s
+    t0 = cfg.sim.start_time_ns
+    traj = handheld_trajectory(
+        room.waypoints_xy, duration, cfg.sim.walk_speed_mps, cfg.sim.carry_height_m, t0, seed, TRAJECTORY_RATE_HZ
+    )
+    rc = scene.raycasting_scene()
+    rays = cam.pixel_rays(step=PIXEL_RAY_GRID_STEP)
+    timings["build"] = time.monotonic() - t_start
+
+    # LiDAR walk, streamed into the pcap; coverage counted on the way.
+    t = time.monotonic()
+    period_ns = int(round(1e9 / meta.rate_hz))
+    n_frames = int((traj.stamps_ns[-1] - t0) // period_ns)
+    starts = t0 + np.arange(n_frames, dtype=np.int64) * period_ns
+    face_returns = np.zeros(scene.n_faces, np.int64)
+
+    def lidar_frames():
+        with Progress("lidar frames", n_frames, show_progress) as prog:
+            for sf in simulate_frames(scene, meta, traj, starts, cfg.lidar, seed + 1, rc):
+                hit = sf.hit_face[sf.hit_face >= 0]
+                face_returns[:] += np.bincount(hit, minlength=scene.n_faces)
+                prog.update()
+                yield sf.frame
+
+    write_frames(out / "lidar.pcap", out / "lidar.json", lidar_frames(), meta)
+    timings["lidar"] = time.monotonic() - t
+
+    t = time.monotonic()
+    n_cam = _render_walk(out / "camera", scene, rc, cam, rays, traj, T_camera_lidar, cfg, seed, small, show_progress)
+    timings["camera"] = time.monotonic() - t
+
+    t = time.monotonic()
+    calib_counts = _calibration_captures(out, room, meta, cam, rays, T_camera_lidar, traj, cfg, seed, small, show_progress)
+    timings["calibration"] = time.monotonic() - t
+
+    t = time.monotonic()
+    gt = out / "gt"
+    cov = coverage_from_face_returns(scene, face_returns, cfg.sim.blind_min_returns_per_m2)
+    save_coverage(gt / "coverage.npz", scene, cov)
+    write_scene_ply(gt / "scene.ply", scene, cov)
+    n_gt_points = write_labelled_points(gt / "coverage_points.ply", scene, cov, GT_POINTS_PER_M2, seed + 3)
+    write_camera_yaml(gt / "camera.yaml", cam)
+    write_extrinsics_yaml(gt / "extrinsics.yaml", T_camera_lidar, 0.0, 0.0, 0.0, None, "ground truth of the simulated rig")
+    write_tum(gt / "trajectory.tum", traj)
+    timings["ground_truth"] = time.monotonic() - t
+    blind_area = float(cov.element_area_m2[cov.element_blind].sum() / cov.element_area_m2.sum())
+
+    write_session_yaml(
+        out,
+        {
+            "created_by": "limrsf sim room",
+            "seed": int(seed),
+            "small": bool(small),
+            "lidar": {
+                "pcap": "lidar.pcap", "meta": "lidar.json", "frames": int(n_frames),
+                "lidar_mode": meta.lidar_mode, "udp_profile": meta.udp_profile_lidar, "sensor": meta.prod_line,
+            },
+            "camera": {
+                "folder": "camera", "frames": int(n_cam), "width": cam.width, "height": cam.height,
+                "model": "FLIR Blackfly S (simulated)", "time_base": "PTP (shared with the LiDAR)",
+            },
+            "calibration": {
+                "lidar": {"pcap": "calib/lidar.pcap", "meta": "calib/lidar.json"},
+                "boards": [
+                    {"spec": spec, "folder": f"calib/{name}", "views": n, "truth": f"gt/calib_{name}.npz"}
+                    for name, (spec, n) in calib_counts.items()
+                ],
+            },
+            "ground_truth": {
+                "scene": "gt/scene.ply", "camera": "gt/camera.yaml", "extrinsics": "gt/extrinsics.yaml",
+                "trajectory": "gt/trajectory.tum", "coverage": "gt/coverage.npz",
+                "coverage_points": "gt/coverage_points.ply",
+            },
+            "stats": {
+                "scene_faces": int(scene.n_faces), "surface_elements": int(scene.n_elements),
+                "blind_area_fraction": round(blind_area, 4), "gt_points": int(n_gt_points),
+                "room_m": [room.length_m, room.width_m, room.height_m],
+            },
+        },
+    )
+    timings["total"] = time.monotonic() - t_start
+    return SimResult(out, n_frames, n_cam, {k: v[1] for k, v in calib_counts.items()}, blind_area, scene.n_faces, timings)
+
+
+def _render_walk(folder: Path, scene, rc, cam: CameraModel, rays: np.ndarray, traj: Trajectory, T_camera_lidar, cfg: Config, seed: int,
+                 small: bool, show_progress: bool) -> int:
+    """Render the camera along the walk: device stamp = exposure start, pose at mid-exposure."""
+    half_exp_ns = int(round(cfg.camera.exposure_us * 500.0))
+    step_ns = int(round(1e9 / (cfg.sim.small_camera_rate_hz if small else cfg.sim.camera_rate_hz)))
+    first = traj.stamps_ns[0] + step_ns // 2
+    stamps = np.arange(first, traj.stamps_ns[-1] - 2 * half_exp_ns, step_ns, dtype=np.int64)
+    T_lidar_camera = invert(T_camera_lidar)
+    latency = int(round(cfg.camera.host_latency_ms * 1e6))
+    jitter = np.random.default_rng(seed + 2).integers(0, 500_000, len(stamps))
+
+    def frame(k: int) -> None:
+        # Each frame has its own noise stream, so the images do not depend on thread scheduling.
+        T_map_camera = traj.interpolate([stamps[k] + half_exp_ns])[0] @ T_lidar_camera
+        rng = np.random.default_rng([seed, 2, k])
+        write_image(folder / image_name(k), render(scene, rc, rays, T_map_camera, rng, cfg.camera.noise_sigma_dn))
+
+    with ThreadPoolExecutor(max_workers=RENDER_THREADS) as pool, Progress("camera frames", len(stamps), show_progress) as prog:
+        for _ in pool.map(frame, range(len(stamps))):
+            prog.update()
+    records = [
+        {"index": k, "device_stamp_ns": int(s), "host_stamp_ns": int(s) + latency + int(jitter[k]),
+         "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db}
+        for k, s in enumerate(stamps)
+    ]
+    write_frames_csv(folder / "frames.csv", records)
+    return len(records)
+
+
+def calibration_rig_pose(room: Room, cfg: Config) -> np.ndarray:
+    """Where the rig stands for calibration: on the walk's first waypoint, level, facing the room centre."""
+    p = room.waypoints_xy[0]
+    centre = np.array([room.length_m / 2, room.width_m / 2])
+    yaw = np.degrees(np.arctan2(*(centre - p)[::-1]))
+    return make_transform(euler_deg(0, 0, yaw), [p[0], p[1], cfg.sim.carry_height_m])
+
+
+def _calibration_captures(out: Path, room: Room, meta: OusterMeta, cam: CameraModel, rays: np.ndarray, T_camera_lidar, traj, cfg: Config,
+                          seed: int, small: bool, show_progress: bool) -> dict[str, tuple[str, int]]:
+    """Board views for both target types: images, one LiDAR frame each, and their truth."""
+    rng = np.random.default_rng(seed + 4)
+    n_views = cfg.sim.small_calib_views if small else cfg.sim.calib_views
+    T_map_lidar = calibration_rig_pose(room, cfg)
+    T_map_camera = T_map_lidar @ invert(T_camera_lidar)
+    period_ns = int(round(1e9 / meta.rate_hz))
+    t_calib = int(traj.stamps_ns[0] - CALIB_LEAD_S * 1e9)
+    boards: list[tuple[str, BoardSpec]] = [
+        ("charuco", parse_board(cfg.sim.charuco_board)),
+        ("chessboard", parse_board(cfg.sim.chessboard_board)),
+    ]
+    # The rig stands still while the board moves: the room behind the board is rendered once.
+    background = render_albedo(room.scene, room.scene.raycasting_scene(), rays, T_map_camera)[0]
+    frames = []
+    counts: dict[str, tuple[str, int]] = {}
+    frame_id = 0
+    total = n_views * len(boards)
+    with ThreadPoolExecutor(max_workers=1) as pool, Progress("calibration views", total, show_progress) as prog:
+        jobs = []
+        for name, spec in boards:
+            poses = sample_board_poses(spec, cam, T_map_camera, room.scene, n_views, rng)
+            texture = board_texture(spec)
+            records, truths = [], []
+            for k, T_camera_board in enumerate(poses):
+                stamp = t_calib + frame_id * int(CALIB_VIEW_SPACING_S * 1e9)
+                world = scene_with_board(room.scene, spec, texture, T_map_camera @ T_camera_board, cfg.sim.element_size_m)
+                wrc = world.raycasting_scene()
+                img = render_board_view(spec, texture, cam, rays, T_camera_board, background, rng, cfg.camera.noise_sigma_dn,
+                                        cfg.sim.calib_supersample)
+                jobs.append(pool.submit(write_image, out / "calib" / name / image_name(k), img))
+                sim = next(simulate_frames(world, meta, _static(T_map_lidar, stamp - period_ns, stamp + 2 * period_ns),
+                                           np.array([stamp]), cfg.lidar, seed + 5 + frame_id, wrc, first_frame_id=frame_id))
+                frames.append(sim.frame)
+                records.append(
+                    {"index": k, "device_stamp_ns": stamp, "host_stamp_ns": stamp + int(cfg.camera.host_latency_ms * 1e6),
+                     "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db, "lidar_frame_id": frame_id}
+                )
+                truths.append(view_truth(spec, cam, T_camera_lidar, T_camera_board))
+                frame_id += 1
+                prog.update()
+            write_frames_csv(out / "calib" / name / "frames.csv", records, ("lidar_frame_id",))
+            with atomic_path(out / "gt" / f"calib_{name}.npz") as tmp, open(tmp, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    spec=np.array(str(spec)),
+                    T_camera_board=np.stack([v.T_camera_board for v in truths]),
+                    T_lidar_board=np.stack([v.T_lidar_board for v in truths]),
+                    corners_board=truths[0].corners_board,
+                    corners_lidar=np.stack([v.corners_lidar for v in truths]),
+                    corners_px=np.stack([v.corners_px for v in truths]),
+                    outer_lidar=np.stack([v.outer_lidar for v in truths]),
+                    T_map_lidar=T_map_lidar,
+                )
+            counts[name] = (str(spec), len(poses))
+        for j in jobs:
+            j.result()
+    write_frames(out / "calib" / "lidar.pcap", out / "calib" / "lidar.json", frames, meta)
+    return counts

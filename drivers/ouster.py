@@ -1,0 +1,222 @@
+"""Read and write Ouster captures (pcap + metadata JSON) as limrsf LidarFrames.
+
+Two readers give the same frames: backend "sdk" goes through ouster-sdk 1.0.1 (`pcap.PcapFrameSetSource`,
+`core.XYZLut`), backend "numpy" through our own pcap reader and packet decoder. The writer uses our encoder,
+so captures it writes are readable by both and by any Ouster tool. Frames are staggered, xyz in metres in
+the sensor frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from limrsf.drivers import ouster_packets, pcap_io
+from limrsf.drivers.ouster_meta import OusterMeta, load_meta, write_meta
+from limrsf.drivers.ouster_packets import AssemblyStats
+from limrsf.errors import LimrsfError, require_file
+from limrsf.frames import LidarFrame
+
+BACKENDS = ("sdk", "numpy")
+
+
+def meta_path_for(pcap_path: str | Path, meta_path: str | Path | None = None) -> Path:
+    """The metadata file of a capture: `meta_path`, or the pcap's name with .json; LimrsfError if missing."""
+    p = Path(meta_path) if meta_path is not None else Path(pcap_path).with_suffix(".json")
+    if not p.is_file():
+        hint = "" if meta_path is not None else " (the capture's metadata is looked for beside it; pass --meta)"
+        raise LimrsfError(f"no such Ouster metadata file{hint}", p)
+    return p
+
+
+def open_meta_for(pcap_path: str | Path, meta_path: str | Path | None = None) -> OusterMeta:
+    """Load the metadata of a capture (default: same stem, .json)."""
+    return load_meta(meta_path_for(pcap_path, meta_path))
+
+
+def read_frames(pcap_path: str | Path, meta_path: str | Path | None = None, backend: str = "sdk",
+                stats: AssemblyStats | None = None) -> Iterator[LidarFrame]:
+    """Iterate the LidarFrames of an Ouster pcap, staggered, xyz in metres (sensor frame).
+
+    backend "sdk": ouster-sdk 1.0.1; "numpy": limrsf's own decoder (fills `stats` if given). Bad input
+    raises LimrsfError naming the file: missing files and invalid metadata at the call, the rest while
+    iterating: not a pcap, empty, truncated (after the frames before the damage), packets that do not match
+    the metadata (size, init_id, serial), no lidar packets.
+    """
+    if backend not in BACKENDS:
+        raise LimrsfError(f"unknown Ouster reader backend {backend!r} (one of {', '.join(BACKENDS)})")
+    pcap_path = require_file(pcap_path, "pcap file")
+    mpath = meta_path_for(pcap_path, meta_path)
+    meta = load_meta(mpath)
+    if backend == "sdk":
+        return _read_sdk(pcap_path, mpath, meta)
+    return _read_numpy(pcap_path, meta, stats)
+
+
+# ---- numpy backend ---------------------------------------------------------------------------------------
+
+def _lidar_payloads(pcap_path: Path, meta: OusterMeta, size: int, batch: int,
+                    errors: list[LimrsfError]) -> Iterator[np.ndarray]:
+    """(n, size) batches of the capture's lidar datagrams; a truncation error is kept for after the flush."""
+    port = meta.udp_port_lidar
+    pending: list[bytes] = []
+    seen = 0
+    try:
+        for _, dport, payload in pcap_io.read_udp(pcap_path):
+            if port and dport != port:
+                continue
+            if not port and len(payload) != size:  # port unknown (0): pick the lidar packets by size
+                continue
+            if len(payload) != size:
+                raise LimrsfError(_mismatch(len(payload), size, meta, port), pcap_path)
+            pending.append(payload)
+            seen += 1
+            if len(pending) >= batch:
+                yield np.frombuffer(b"".join(pending), np.uint8).reshape(-1, size)
+                pending = []
+    except LimrsfError as exc:
+        if not exc.message.startswith("truncated pcap"):
+            raise
+        errors.append(exc)
+    if pending:
+        yield np.frombuffer(b"".join(pending), np.uint8).reshape(-1, size)
+    if seen == 0 and not errors:
+        raise LimrsfError(f"no lidar packets (UDP port {port or 'any'}, {size} bytes) for this metadata",
+                          pcap_path)
+
+
+def _mismatch(got: int, size: int, meta: OusterMeta, port: int) -> str:
+    return (f"lidar packets on UDP port {port} are {got} bytes, but the metadata ({meta.udp_profile_lidar}, "
+            f"{meta.pixels_per_column} beams) needs {size} bytes: metadata from another sensor or profile?")
+
+
+def _read_numpy(pcap_path: Path, meta: OusterMeta, stats: AssemblyStats | None) -> Iterator[LidarFrame]:
+    try:
+        size = ouster_packets.packet_size(meta)
+    except LimrsfError as exc:
+        raise LimrsfError(exc.message, pcap_path) from None
+    errors: list[LimrsfError] = []
+    try:
+        yield from ouster_packets.assemble_frames(_lidar_payloads(pcap_path, meta, size, 512, errors), meta,
+                                                  stats=stats)
+    except LimrsfError as exc:
+        if exc.path is None:
+            raise LimrsfError(exc.message, pcap_path) from None
+        raise
+    if errors:
+        raise errors[0]
+
+
+# ---- sdk backend -----------------------------------------------------------------------------------------
+
+def _sdk_error(exc: Exception, pcap_path: Path, meta_path: Path) -> LimrsfError:
+    text = str(exc).strip().replace("\n", " ")
+    if "JSON" in text or "etadata" in text:
+        return LimrsfError(f"ouster-sdk rejects the metadata: {text}", meta_path)
+    return LimrsfError(f"ouster-sdk cannot read it: {text}", pcap_path)
+
+
+def sdk_frame_to_lidar_frame(f: object, lut: object) -> LidarFrame:
+    """Convert an ouster-sdk 1.0 LidarFrame (staggered) into a limrsf LidarFrame; `lut` is a core.XYZLut."""
+    fields = set(f.fields)  # type: ignore[attr-defined]
+    rng = np.array(f.field("RANGE"), dtype=np.uint32)  # type: ignore[attr-defined]
+    h, w = rng.shape
+
+    def get(name: str, dtype: type) -> np.ndarray:
+        if name in fields:
+            return np.array(f.field(name), dtype=dtype)  # type: ignore[attr-defined]
+        return np.zeros((h, w), dtype)
+
+    extra = {k: np.array(f.field(k), dtype=dt) for k, dt in  # type: ignore[attr-defined]
+             (("RANGE2", np.uint32), ("REFLECTIVITY2", np.uint16), ("SIGNAL2", np.uint16),
+              ("FLAGS", np.uint8), ("FLAGS2", np.uint8)) if k in fields}
+    status = np.asarray(f.status)  # type: ignore[attr-defined]
+    return LidarFrame(
+        frame_id=int(f.frame_id),  # type: ignore[attr-defined]
+        timestamps_ns=np.array(f.timestamp, dtype=np.int64),  # type: ignore[attr-defined]
+        range_mm=rng,
+        reflectivity=get("REFLECTIVITY", np.uint16),
+        signal=get("SIGNAL", np.uint16),
+        near_ir=get("NEAR_IR", np.uint16),
+        valid_columns=(status & 1) != 0,
+        xyz=np.asarray(lut(rng), dtype=np.float64),  # type: ignore[operator]
+        extra=extra,
+    )
+
+
+def _read_sdk(pcap_path: Path, meta_path: Path, meta: OusterMeta) -> Iterator[LidarFrame]:
+    from ouster.sdk import core, pcap  # imported here: the numpy path needs no SDK
+
+    truncated: LimrsfError | None = None
+    try:
+        pcap_io.count_records(pcap_path)  # the SDK reads damaged files silently; check the structure first
+    except LimrsfError as exc:
+        if not exc.message.startswith("truncated pcap"):
+            raise
+        truncated = exc
+    try:
+        src = pcap.PcapFrameSetSource(str(pcap_path), meta=[str(meta_path)])
+        lut = core.XYZLut(src.sensor_info[0])
+    except (RuntimeError, ValueError) as exc:
+        raise _sdk_error(exc, pcap_path, meta_path) from None
+    n = 0
+    try:
+        it = iter(src)
+        while True:
+            try:
+                fs = next(it)
+            except StopIteration:
+                break
+            except (RuntimeError, ValueError) as exc:
+                raise _sdk_error(exc, pcap_path, meta_path) from None
+            f = fs[0]
+            if f is None:
+                continue
+            n += 1
+            yield sdk_frame_to_lidar_frame(f, lut)
+        ids, sizes = src.id_error_count, src.size_error_count
+    finally:
+        src.close()
+    if ids:
+        raise LimrsfError(f"{ids} lidar packets have an init_id or serial number that differs from the "
+                          f"metadata's ({meta.init_id}, {meta.serial}): the metadata belongs to another sensor "
+                          "or power-on session", pcap_path)
+    if sizes:
+        raise LimrsfError(f"{sizes} lidar packets have a size that does not match the metadata "
+                          f"({meta.udp_profile_lidar}, {meta.pixels_per_column} beams): metadata from another "
+                          "sensor or profile?", pcap_path)
+    if truncated is not None:
+        raise truncated
+    if n == 0:
+        raise LimrsfError(f"no lidar frames (UDP port {meta.udp_port_lidar}) for this metadata", pcap_path)
+
+
+# ---- writing ---------------------------------------------------------------------------------------------
+
+def packet_stamps(packets: np.ndarray, meta: OusterMeta) -> np.ndarray:
+    """(N,) int64 pcap stamps for encoded packets: the last valid column timestamp of each (host-time stand-in)."""
+    dec = ouster_packets.decode_packets(packets, meta, fields=(), check_ids=False)
+    ts = np.where((dec["status"] & 1) != 0, dec["timestamp"], 0).astype(np.int64)
+    return ts.max(axis=1)
+
+
+def write_frames(pcap_path: str | Path, meta_path: str | Path, frames: Iterable[LidarFrame],
+                 meta: OusterMeta, mtu: int | None = None) -> int:
+    """Write frames as an Ouster capture: pcap (our encoder) + current-layout metadata JSON, both atomic.
+
+    Each packet's pcap time is its last valid column timestamp. Returns the number of lidar packets.
+    """
+    ouster_packets.packet_layout(meta)  # unsupported profile: fail before creating anything
+    n = 0
+    with pcap_io.PcapWriter(pcap_path) as w:
+        for frame in frames:
+            pk = ouster_packets.encode_frame(frame, meta)
+            if pk.shape[0]:
+                w.write(pk, packet_stamps(pk, meta), dst_port=meta.udp_port_lidar or 7502, mtu=mtu)
+                n += pk.shape[0]
+        if n == 0:
+            raise LimrsfError("no valid columns in any frame: nothing to write", pcap_path)
+        write_meta(meta_path, meta)
+    return n

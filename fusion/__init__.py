@@ -1,0 +1,1 @@
+"""limrsf.fusion."""

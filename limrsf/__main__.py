@@ -1,0 +1,3 @@
+from limrsf.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,224 @@
+"""The `limrsf` command line: thin wrappers over the stages, one-line errors with exit code 2.
+
+Every command is callable from Python through the function it wraps, with the same defaults (the typed
+configuration in `limrsf.config`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, NoReturn
+
+from limrsf import __version__
+from limrsf.config import Config, format_config, load_config
+from limrsf.errors import LimrsfError, require_dir, require_file
+from limrsf.fileio import write_text
+
+EXIT_USER_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2), as the CLI contract wants."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
+        raise SystemExit(EXIT_USER_ERROR)
+
+
+def _not_implemented(name: str) -> Callable[[argparse.Namespace, Config], int]:
+    def run(args: argparse.Namespace, cfg: Config) -> int:
+        raise LimrsfError(f"'{name}' is not implemented yet")
+
+    return run
+
+
+def write_json(path: str | Path | None, data: dict[str, Any]) -> None:
+    """Write a command's `--json` report atomically (no-op without a path)."""
+    if path:
+        write_text(path, json.dumps(data, indent=2, sort_keys=False, default=float) + "\n")
+
+
+# ---- command handlers ----------------------------------------------------------------------------------------
+
+
+def cmd_config_show(args: argparse.Namespace, cfg: Config) -> int:
+    sys.stdout.write(format_config(cfg))
+    return 0
+
+
+def cmd_sim_room(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.datasets.sim_room import simulate_room
+
+    res = simulate_room(args.out, cfg, seed=args.seed, small=args.small, show_progress=not args.quiet)
+    print(
+        f"session {res.out}: {res.lidar_frames} LiDAR frames, {res.camera_frames} camera frames, "
+        f"calibration views {res.calib_views}, {res.scene_faces} scene faces, "
+        f"blind area {100 * res.blind_area_fraction:.1f}%, {res.timings_s['total']:.1f} s"
+    )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.demo import run_demo
+
+    summary = run_demo(Path(args.out), cfg, quick=args.quick, seed=args.seed, show_progress=not args.quiet)
+    print("demo summary")
+    for stage, line in summary.items():
+        print(f"  {stage:<12} {line}")
+    return 0
+
+
+def _existing(kind: str) -> Callable[[str], str]:
+    """Argument check run before any work: a missing input is a one-line error, exit 2."""
+
+    def check(value: str) -> str:
+        if kind == "dir":
+            require_dir(value)
+        elif kind == "path":
+            if not Path(value).exists():
+                raise LimrsfError("no such file or folder", value)
+        else:
+            require_file(value)
+        return value
+
+    return check
+
+
+def build_parser() -> _Parser:
+    p = _Parser(
+        prog="limrsf",
+        description="LiDAR + RGB scanning rig toolkit with mixed-reality blind-spot feedback (LiMRSF).",
+        epilog="Global options go before the command, e.g. `limrsf --set mesh.poisson_depth=10 mesh cloud.ply --out m/`.",
+    )
+    p.add_argument("--version", action="version", version=f"limrsf {__version__}")
+    p.add_argument("--config", metavar="FILE", help="YAML or TOML configuration file (sections as `limrsf config show`)")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[], help="override one setting")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    def add(name: str, help_: str, handler, parent=sub) -> argparse.ArgumentParser:
+        sp = parent.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(handler=handler)
+        return sp
+
+    sp = add("demo", "Run every stage that exists end to end on a synthetic room and print a summary.", cmd_demo)
+    sp.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    sp.add_argument("--quick", action="store_true", help="the small room: a quick check in seconds")
+    sp.add_argument("--seed", type=int, default=0)
+
+    sim = add("sim", "Synthetic worlds with ground truth.", None)
+    simsub = sim.add_subparsers(dest="sim_command", metavar="WORLD", parser_class=_Parser)
+    simsub.required = True
+    sp = add("room", "Simulate the rig walking through a lab; write a session folder with ground truth.", cmd_sim_room, simsub)
+    sp.add_argument("--out", required=True, help="session folder to write")
+    sp.add_argument("--seed", type=int, default=0, help="random seed (default 0): same seed, same session")
+    sp.add_argument("--small", action="store_true", help="6 x 5 m room, 8 s walk, fewer views: for tests")
+
+    sp = add("info", "Describe a pcap (+json), a ROS bag, a session folder or a PLY.", _not_implemented("info"))
+    sp.add_argument("path", type=_existing("path"), metavar="PATH")
+    sp.add_argument("--json", metavar="PATH", help="write the description as JSON")
+
+    sp = add("scan", "Write one LiDAR frame of a pcap as a PLY point cloud (sensor frame, metres).", _not_implemented("scan"))
+    sp.add_argument("pcap", type=_existing("file"), metavar="PCAP")
+    sp.add_argument("--meta", type=_existing("file"), metavar="JSON", help="Ouster metadata (default: PCAP with .json)")
+    sp.add_argument("--frame", type=int, default=0, metavar="N", help="frame index (default 0)")
+    sp.add_argument("--out", required=True, metavar="scan.ply")
+
+    sp = add("record", "Record a session folder from a live OS0-32 and camera.", _not_implemented("record"))
+    sp.add_argument("--lidar", required=True, metavar="HOST", help="sensor hostname or IP")
+    sp.add_argument("--camera", required=True, metavar="ID", help="Aravis camera id or serial, or v4l2:/dev/videoN")
+    sp.add_argument("--out", required=True, metavar="DIR")
+    sp.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+
+    calib = add("calib", "Camera intrinsics and LiDAR-camera extrinsics.", None)
+    csub = calib.add_subparsers(dest="calib_command", metavar="STEP", parser_class=_Parser)
+    csub.required = True
+    sp = add("board", "Render a printable calibration target.", _not_implemented("calib board"), csub)
+    sp.add_argument("--board", required=True, metavar="SPEC", help="e.g. charuco:11x8:0.06:0.045:DICT_5X5_100")
+    sp.add_argument("--out", required=True, metavar="board.png")
+    sp.add_argument("--dpi", type=float, default=300.0)
+    sp = add("intrinsics", "Calibrate camera intrinsics from board images.", _not_implemented("calib intrinsics"), csub)
+    sp.add_argument("images", nargs="+", type=_existing("file"), metavar="IMAGES")
+    sp.add_argument("--board", required=True, metavar="SPEC")
+    sp.add_argument("--backend", choices=("opencv", "mrcal"), default="opencv")
+    sp.add_argument("--out", required=True, metavar="camera.yaml")
+    sp.add_argument("--json", metavar="PATH")
+    sp = add("extrinsics", "Estimate T_camera_lidar by PnP (picked pairs or board views).", _not_implemented("calib extrinsics"), csub)
+    sp.add_argument("--camera", required=True, type=_existing("file"), metavar="camera.yaml")
+    src = sp.add_mutually_exclusive_group(required=True)
+    src.add_argument("--correspondences", type=_existing("file"), metavar="pairs.csv")
+    src.add_argument("--session", type=_existing("dir"), metavar="DIR")
+    sp.add_argument("--out", required=True, metavar="extrinsics.yaml")
+    sp.add_argument("--json", metavar="PATH")
+
+    sp = add("colorize", "Colourise and accumulate a session into a map (binary PLY).", _not_implemented("colorize"))
+    sp.add_argument("session", type=_existing("path"), metavar="SESSION", help="session folder or ROS bag")
+    sp.add_argument("--camera", required=True, type=_existing("file"), metavar="camera.yaml")
+    sp.add_argument("--extrinsics", required=True, type=_existing("file"), metavar="extrinsics.yaml")
+    pg = sp.add_mutually_exclusive_group()
+    pg.add_argument("--poses", type=_existing("file"), metavar="traj.tum")
+    pg.add_argument("--odometry", action="store_true", help="LiDAR odometry (kiss-icp) instead of a pose file")
+    sp.add_argument("--out", required=True, metavar="colored.ply")
+
+    sp = add("mesh", "Mesh a coloured cloud, highlight blind spots, simplify for the headset.", _not_implemented("mesh"))
+    sp.add_argument("cloud", type=_existing("file"), metavar="CLOUD.ply")
+    sp.add_argument("--out", required=True, metavar="DIR")
+    sp.add_argument("--paper", action="store_true", help="the paper's exact pipeline and parameters")
+    sp.add_argument("--target-vertices", type=int, metavar="N")
+    sp.add_argument("--json", metavar="PATH")
+
+    sp = add("serve", "Serve a mesh to the headset (ROS-TCP-Endpoint protocol) and a WebXR viewer.", _not_implemented("serve"))
+    sp.add_argument("mesh", type=_existing("file"), metavar="MESH")
+    sp.add_argument("--host", default=None)
+    sp.add_argument("--port", type=int, default=None)
+    sp.add_argument("--protocol", choices=("ros1", "ros2"), default=None)
+    sp.add_argument("--topic", default=None)
+    sp.add_argument("--web-port", type=int, metavar="N")
+    sp.add_argument("--watch", action="store_true", help="re-send when the mesh file changes")
+
+    ev = add("eval", "Accuracy audits: blind spots (Eq. 11-15), image similarity (Eq. 16-18), reports.", None)
+    esub = ev.add_subparsers(dest="eval_command", metavar="AUDIT", parser_class=_Parser)
+    esub.required = True
+    sp = add("blindspots", "Score mesh blind spots against cloud density (Eq. 11-15).", _not_implemented("eval blindspots"), esub)
+    sp.add_argument("--cloud", required=True, type=_existing("file"), metavar="CLOUD.ply")
+    sp.add_argument("--mesh", required=True, type=_existing("file"), metavar="MESH.ply")
+    sp.add_argument("--radius", type=float, metavar="R")
+    sp.add_argument("--percentile", type=float)
+    sp.add_argument("--mapping-radius", type=float)
+    sp.add_argument("--json", metavar="PATH")
+    sp = add("images", "SSIM, PSNR and MSE of a rendered view against a photo (Eq. 16-18).", _not_implemented("eval images"), esub)
+    sp.add_argument("--truth", required=True, type=_existing("file"), metavar="A.png")
+    sp.add_argument("--test", required=True, type=_existing("file"), metavar="B.png")
+    sp.add_argument("--json", metavar="PATH")
+    sp = add("report", "An HTML accuracy report of an output folder.", _not_implemented("eval report"), esub)
+    sp.add_argument("dir", type=_existing("dir"), metavar="DIR")
+    sp.add_argument("--out", required=True, metavar="report.html")
+
+    cf = add("config", "Show the effective configuration.", None)
+    cfsub = cf.add_subparsers(dest="config_command", metavar="ACTION", parser_class=_Parser)
+    cfsub.required = True
+    add("show", "Print the effective configuration (defaults, --config file, --set overrides) as TOML.", cmd_config_show, cfsub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        cfg = load_config(args.config, args.set)
+        return int(args.handler(args, cfg) or 0)
+    except LimrsfError as exc:
+        sys.stderr.write(f"limrsf: error: {exc}\n")
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        sys.stderr.write("limrsf: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

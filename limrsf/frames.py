@@ -1,0 +1,61 @@
+"""The frame types every source yields (pcap, bag, session folder, simulator), so no stage asks where data came from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class LidarFrame:
+    """One LiDAR revolution as the sensor sends it: staggered images of H beams x W columns.
+
+    Frame: Ouster sensor frame (x forward, y left, z up), metres. `range_mm == 0` means no return; `xyz` is 0 there.
+    Timestamps mark the start of each column's measurement in the sensor clock, int64 ns.
+    """
+
+    frame_id: int
+    timestamps_ns: np.ndarray  # (W,) int64
+    range_mm: np.ndarray  # (H, W) uint32
+    reflectivity: np.ndarray  # (H, W) uint16
+    signal: np.ndarray  # (H, W) uint16
+    near_ir: np.ndarray  # (H, W) uint16
+    valid_columns: np.ndarray  # (W,) bool: the column arrived and its status bit was set
+    xyz: np.ndarray  # (H, W, 3) float64, metres, sensor frame
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # e.g. RANGE2 of dual-return profiles
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.range_mm.shape  # type: ignore[return-value]
+
+    @property
+    def returns(self) -> np.ndarray:
+        """(H, W) bool: pixels with a return in a valid column."""
+        return (self.range_mm > 0) & self.valid_columns[None, :]
+
+    def points(self) -> np.ndarray:
+        """(N, 3) XYZ of the pixels with a return, row-major order, sensor frame."""
+        return self.xyz[self.returns]
+
+    def point_stamps_ns(self) -> np.ndarray:
+        """(N,) per-point timestamps (their column's), in the order of `points()`."""
+        H, W = self.shape
+        return np.broadcast_to(self.timestamps_ns[None, :], (H, W))[self.returns]
+
+
+@dataclass
+class CameraFrame:
+    """One camera image, RGB uint8 HxWx3, with its device (sensor clock) and host stamps in int64 ns."""
+
+    index: int
+    image: np.ndarray
+    device_stamp_ns: int
+    host_stamp_ns: int
+    exposure_us: float
+    gain_db: float
+
+    @property
+    def mid_exposure_ns(self) -> int:
+        """Middle of the exposure, taking the device stamp as exposure start."""
+        return int(self.device_stamp_ns + round(self.exposure_us * 500.0))

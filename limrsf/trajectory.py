@@ -1,0 +1,118 @@
+"""Timed pose sequences: interpolation and the TUM / KITTI trajectory files.
+
+A Trajectory holds the pose of the LiDAR in the map frame, `T_map_lidar`, at increasing int64 ns stamps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from limrsf.errors import LimrsfError
+from limrsf.fileio import write_text
+from limrsf.transforms import from_quaternion, to_quaternion
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Poses `T_map_lidar` (N, 4, 4) at `stamps_ns` (N,) int64, strictly increasing."""
+
+    stamps_ns: np.ndarray
+    poses: np.ndarray
+
+    def __post_init__(self) -> None:
+        if len(self.stamps_ns) != len(self.poses):
+            raise ValueError("stamps and poses differ in length")
+        if len(self.stamps_ns) > 1 and np.any(np.diff(self.stamps_ns) <= 0):
+            raise ValueError("trajectory stamps must increase strictly")
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    @property
+    def span_ns(self) -> tuple[int, int]:
+        return int(self.stamps_ns[0]), int(self.stamps_ns[-1])
+
+    def covers(self, stamps_ns: np.ndarray) -> np.ndarray:
+        """Boolean mask of the stamps inside the trajectory's time span."""
+        s = np.asarray(stamps_ns)
+        return (s >= self.stamps_ns[0]) & (s <= self.stamps_ns[-1])
+
+    def interpolate(self, stamps_ns: np.ndarray) -> np.ndarray:
+        """Poses (M, 4, 4) at `stamps_ns`: linear in translation, slerp in rotation.
+
+        Stamps outside the span raise ValueError; check `covers` first where that can happen.
+        """
+        s = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        if not np.all(self.covers(s)):
+            raise ValueError("stamps outside the trajectory's time span")
+        out = np.zeros((len(s), 4, 4))
+        out[:, 3, 3] = 1.0
+        if len(self) == 1:
+            out[:] = self.poses[0]
+            return out
+        # Only the key poses bracketing the queries take part: queries are often a short window of a long walk.
+        lo = max(int(np.searchsorted(self.stamps_ns, s.min(), side="right")) - 1, 0)
+        hi = min(int(np.searchsorted(self.stamps_ns, s.max(), side="left")) + 1, len(self))
+        hi = max(hi, lo + 2)
+        keys = self.stamps_ns[lo:hi]
+        poses = self.poses[lo:hi]
+        key_t = (keys - keys[0]).astype(np.float64)
+        q_t = (s - keys[0]).astype(np.float64)
+        slerp = Slerp(key_t, Rotation.from_matrix(poses[:, :3, :3]))
+        out[:, :3, :3] = slerp(q_t).as_matrix()
+        for k in range(3):
+            out[:, k, 3] = np.interp(q_t, key_t, poses[:, k, 3])
+        return out
+
+
+def write_tum(path: str | Path, traj: Trajectory) -> None:
+    """TUM file: `t x y z qx qy qz qw`, t in seconds (ns precision), one pose per line."""
+    t, q = to_quaternion(traj.poses)
+    secs = traj.stamps_ns // 1_000_000_000
+    frac = traj.stamps_ns % 1_000_000_000
+    lines = ["# timestamp tx ty tz qx qy qz qw  (T_map_lidar)"]
+    for k in range(len(traj)):
+        lines.append(
+            f"{secs[k]}.{frac[k]:09d} "
+            + " ".join(f"{v:.9f}" for v in t[k])
+            + " "
+            + " ".join(f"{v:.9f}" for v in q[k])
+        )
+    write_text(path, "\n".join(lines) + "\n")
+
+
+def _parse_stamp_ns(token: str) -> int:
+    whole, _, frac = token.partition(".")
+    return int(whole) * 1_000_000_000 + int((frac + "000000000")[:9]) if frac else int(whole) * 1_000_000_000
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    """Read a TUM trajectory; malformed lines raise LimrsfError naming the file and line."""
+    p = Path(path)
+    if not p.is_file():
+        raise LimrsfError("no such trajectory file", p)
+    stamps, vals = [], []
+    for n, line in enumerate(p.read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 8:
+            raise LimrsfError(f"line {n}: expected 8 values 't x y z qx qy qz qw', got {len(parts)}", p)
+        try:
+            stamps.append(_parse_stamp_ns(parts[0]))
+            vals.append([float(v) for v in parts[1:]])
+        except ValueError:
+            raise LimrsfError(f"line {n}: not a number", p) from None
+    if not stamps:
+        raise LimrsfError("no poses in trajectory file", p)
+    v = np.asarray(vals)
+    order = np.argsort(stamps, kind="stable")
+    stamps_arr = np.asarray(stamps, dtype=np.int64)[order]
+    if np.any(np.diff(stamps_arr) <= 0):
+        raise LimrsfError("repeated timestamps in trajectory file", p)
+    return Trajectory(stamps_arr, from_quaternion(v[order, :3], v[order, 3:]))

@@ -1,0 +1,28 @@
+"""Shared fixtures: the real Ouster capture (skipped when absent) and one small simulated session per run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+OUSTER_REAL = REPO.parent / "shared" / "data" / "ouster-real"
+
+
+@pytest.fixture(scope="session")
+def ouster_real() -> Path:
+    if not (OUSTER_REAL / "OS-0-32-U1_v2.2.0_1024x10.pcap").is_file():
+        pytest.skip(f"real OS0-32 capture not found at {OUSTER_REAL} (shared/data/ouster-real)")
+    return OUSTER_REAL
+
+
+@pytest.fixture(scope="session")
+def small_session(tmp_path_factory) -> Path:
+    """`limrsf sim room --small --seed 7`, simulated once for the whole test run."""
+    from limrsf.config import Config
+    from limrsf.datasets.sim_room import simulate_room
+
+    out = tmp_path_factory.mktemp("sim") / "session"
+    simulate_room(out, Config(), seed=7, small=True, show_progress=False)
+    return out

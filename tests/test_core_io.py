@@ -1,0 +1,79 @@
+import numpy as np
+import open3d as o3d
+import pytest
+
+from limrsf.boards import parse_board
+from limrsf.errors import LimrsfError
+from limrsf.ply import read_ply, write_ply
+from limrsf.rig import read_extrinsics_yaml, write_extrinsics_yaml
+from limrsf.trajectory import Trajectory, read_tum, write_tum
+from limrsf.transforms import euler_deg, from_quaternion, invert, make_transform, to_quaternion
+
+
+def test_tum_round_trip_and_interpolation(tmp_path):
+    rng = np.random.default_rng(1)
+    n = 50
+    stamps = 1_700_000_000_000_000_000 + np.cumsum(rng.integers(1_000_000, 20_000_000, n))
+    T = from_quaternion(rng.normal(size=(n, 3)), rng.normal(size=(n, 4)))
+    traj = Trajectory(stamps.astype(np.int64), T)
+    write_tum(tmp_path / "t.tum", traj)
+    back = read_tum(tmp_path / "t.tum")
+    assert np.array_equal(back.stamps_ns, traj.stamps_ns)
+    assert np.allclose(back.poses, traj.poses, atol=1e-8)
+    mid = traj.interpolate(traj.stamps_ns[:3])
+    assert np.allclose(mid, traj.poses[:3], atol=1e-9)
+    with pytest.raises(ValueError):
+        traj.interpolate([traj.stamps_ns[0] - 1])
+
+
+def test_tum_errors(tmp_path):
+    f = tmp_path / "bad.tum"
+    f.write_text("1.0 0 0 0 0 0 0\n")
+    with pytest.raises(LimrsfError, match="line 1: expected 8 values"):
+        read_tum(f)
+
+
+def test_transform_helpers():
+    T = make_transform(euler_deg(10, -20, 30), [1, 2, 3])
+    assert np.allclose(invert(T) @ T, np.eye(4))
+    t, q = to_quaternion(T)
+    assert np.allclose(from_quaternion(t, q), T)
+
+
+def test_extrinsics_yaml(tmp_path):
+    T = make_transform(euler_deg(1, 2, 3), [0.1, -0.05, 0.02])
+    write_extrinsics_yaml(tmp_path / "e.yaml", T, 0.4, 0.01, 0.001, 120)
+    assert np.allclose(read_extrinsics_yaml(tmp_path / "e.yaml"), T)
+    (tmp_path / "bad.yaml").write_text("T_camera_lidar: [[1, 0], [0, 1]]\n")
+    with pytest.raises(LimrsfError, match="4x4"):
+        read_extrinsics_yaml(tmp_path / "bad.yaml")
+
+
+def test_ply_round_trip_keeps_custom_properties_and_open3d_reads_it(tmp_path):
+    rng = np.random.default_rng(2)
+    xyz = rng.normal(size=(100, 3)).astype(np.float32)
+    cols = {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "red": np.full(100, 200, np.uint8),
+            "green": np.zeros(100, np.uint8), "blue": np.full(100, 7, np.uint8), "view_count": np.arange(100, dtype=np.uint16)}
+    faces = rng.integers(0, 100, (30, 3))
+    write_ply(tmp_path / "m.ply", cols, faces, {"blind": (np.arange(30) % 2).astype(np.uint8)})
+    v, f, fp = read_ply(tmp_path / "m.ply")
+    assert np.array_equal(v["view_count"], cols["view_count"]) and np.array_equal(f, faces)
+    assert np.array_equal(fp["blind"], np.arange(30) % 2)
+    mesh = o3d.io.read_triangle_mesh(str(tmp_path / "m.ply"))
+    assert np.allclose(np.asarray(mesh.vertices), xyz) and np.allclose(np.asarray(mesh.vertex_colors)[0], [200 / 255, 0, 7 / 255])
+    (tmp_path / "cut.ply").write_bytes((tmp_path / "m.ply").read_bytes()[:-50])
+    with pytest.raises(LimrsfError, match="truncated"):
+        read_ply(tmp_path / "cut.ply")
+
+
+def test_board_specs():
+    b = parse_board("charuco:11x8:0.06:0.045:DICT_5X5_100")
+    assert b.squares == (11, 8) and b.corner_points().shape == (70, 3)
+    assert b.outer_size_m == pytest.approx((0.78, 0.60))
+    c = parse_board("chessboard:9x6:0.08")
+    assert c.corner_points().shape == (54, 3) and c.squares == (10, 7)
+    for bad, msg in [("chess:9x6:0.08", "unknown board type"), ("chessboard:9x6", "expected"),
+                     ("charuco:11x8:0.06:0.07:DICT_5X5_100", "marker size"), ("charuco:11x8:0.06:0.045:DICT_9X9", "dictionary"),
+                     ("charuco:30x30:0.06:0.045:DICT_4X4_50", "fewer than")]:
+        with pytest.raises(LimrsfError, match=msg):
+            parse_board(bad)
