@@ -174,30 +174,35 @@ def render_board_view(
     hides no part of the board.
     """
     mask = board_mask(spec, cam, T_camera_board)
-    idx = np.flatnonzero(mask)
     H, W = mask.shape
-    bg = background.reshape(-1, 3)
-    val, inside = _board_samples(spec, texture, T_camera_board, pixel_rays.reshape(-1, 3)[idx])
-    img = bg.copy()
-    img[idx] = np.where(inside[:, None], np.repeat(val[:, None], 3, axis=1), bg[idx])
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    # Work in the board's bounding box only.
+    sub_mask = mask[r0:r1, c0:c1]
+    box = background[r0:r1, c0:c1].copy()
+    box_rays = pixel_rays[r0:r1, c0:c1]
+    val, inside = _board_samples(spec, texture, T_camera_board, box_rays[sub_mask])
+    box[sub_mask] = np.where(inside[:, None], val[:, None], box[sub_mask])
     if supersample > 1:
-        lum = np.zeros(H * W, np.float32)
-        lum[idx] = img[idx].mean(axis=1)
-        lum = lum.reshape(H, W)
-        step = np.zeros((H, W), bool)
+        lum = box.mean(axis=2)
         dx = np.abs(np.diff(lum, axis=1)) > EDGE_CONTRAST
         dy = np.abs(np.diff(lum, axis=0)) > EDGE_CONTRAST
+        step = np.zeros(lum.shape, bool)
         step[:, 1:] |= dx
         step[:, :-1] |= dx
         step[1:, :] |= dy
         step[:-1, :] |= dy
-        edge = np.flatnonzero(binary_dilation(step, iterations=1) & mask)
-        if len(edge):
+        er, ec = np.nonzero(binary_dilation(step, iterations=1) & sub_mask)
+        if len(er):
             s = supersample
             offs = (np.arange(s) + 0.5) / s - 0.5
             ou, ov = np.meshgrid(offs, offs)
-            sub_rays = subpixel_rays(pixel_rays, edge, np.column_stack([ou.ravel(), ov.ravel()]))
+            flat = (er + r0) * W + (ec + c0)
+            sub_rays = subpixel_rays(pixel_rays, flat, np.column_stack([ou.ravel(), ov.ravel()]))
             sval, sin = _board_samples(spec, texture, T_camera_board, sub_rays)
-            sub = np.where(sin[:, None], np.repeat(sval[:, None], 3, axis=1), np.repeat(bg[edge], s * s, axis=0))
-            img[edge] = sub.reshape(len(edge), s * s, 3).mean(axis=1)
-    return expose(img.reshape(H, W, 3), rng, noise_sigma_dn)
+            bg = np.repeat(background[er + r0, ec + c0], s * s, axis=0)
+            sub = np.where(sin[:, None], sval[:, None], bg)
+            box[er, ec] = sub.reshape(len(er), s * s, 3).mean(axis=1)
+    img = background.copy()
+    img[r0:r1, c0:c1] = box
+    return expose(img, rng, noise_sigma_dn)

@@ -47,13 +47,23 @@ class Scene:
     def element_areas(self) -> np.ndarray:
         return np.bincount(self.face_element, weights=self.face_areas(), minlength=self.n_elements)
 
-    def albedo(self, face_ids: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """(N, 3) true RGB in [0, 1] of surface points lying on faces `face_ids`."""
-        d = points.astype(np.float64) - self.face_origin[face_ids]
-        fu, fv = self.face_u[face_ids], self.face_v[face_ids]
-        u = d[:, 0] * fu[:, 0] + d[:, 1] * fu[:, 1] + d[:, 2] * fu[:, 2]
-        v = d[:, 0] * fv[:, 0] + d[:, 1] * fv[:, 1] + d[:, 2] * fv[:, 2]
-        return surface_albedo(self.face_material[face_ids], self.face_object[face_ids], u, v, self.board_images)
+    def uv_affine(self) -> np.ndarray:
+        """(F, 2, 4) float32: texture coordinates of a point p on face f are uv_affine[f] @ (p, 1)."""
+        A = np.empty((self.n_faces, 2, 4), np.float32)
+        A[:, 0, :3], A[:, 1, :3] = self.face_u, self.face_v
+        A[:, 0, 3] = -np.einsum("ij,ij->i", self.face_u, self.face_origin)
+        A[:, 1, 3] = -np.einsum("ij,ij->i", self.face_v, self.face_origin)
+        return A
+
+    def albedo(self, face_ids: np.ndarray, points: np.ndarray, uv_affine: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) float32 true RGB in [0, 1] of surface points lying on faces `face_ids`.
+
+        Pass `uv_affine()` when calling repeatedly, to build it once.
+        """
+        A = (self.uv_affine() if uv_affine is None else uv_affine)[face_ids]
+        p = np.asarray(points, np.float32)
+        uv = A[:, :, 3] + A[:, :, 0] * p[:, 0:1] + A[:, :, 1] * p[:, 1:2] + A[:, :, 2] * p[:, 2:3]
+        return surface_albedo(self.face_material[face_ids], self.face_object[face_ids], uv[:, 0], uv[:, 1], self.board_images)
 
     def face_colors(self) -> np.ndarray:
         """(F, 3) uint8 colour of each face: the texture at its centroid."""

@@ -211,31 +211,34 @@ def _calibration_captures(out: Path, room: Room, meta: OusterMeta, cam: CameraMo
     background = render_albedo(room.scene, room.scene.raycasting_scene(), rays, T_map_camera)[0]
     frames = []
     counts: dict[str, tuple[str, int]] = {}
-    frame_id = 0
-    total = n_views * len(boards)
-    with ThreadPoolExecutor(max_workers=1) as pool, Progress("calibration views", total, show_progress) as prog:
-        jobs = []
+    first_id = 0
+    with ThreadPoolExecutor(max_workers=RENDER_THREADS) as pool, Progress("calibration views", n_views * len(boards), show_progress) as prog:
         for name, spec in boards:
             poses = sample_board_poses(spec, cam, T_map_camera, room.scene, n_views, rng)
             texture = board_texture(spec)
-            records, truths = [], []
-            for k, T_camera_board in enumerate(poses):
+
+            def view(k: int, spec=spec, texture=texture, poses=poses, name=name, first_id=first_id):
+                frame_id = first_id + k
                 stamp = t_calib + frame_id * int(CALIB_VIEW_SPACING_S * 1e9)
+                T_camera_board = poses[k]
+                view_rng = np.random.default_rng([seed, 4, frame_id])  # independent of thread scheduling
+                img = render_board_view(spec, texture, cam, rays, T_camera_board, background, view_rng,
+                                        cfg.camera.noise_sigma_dn, cfg.sim.calib_supersample)
+                write_image(out / "calib" / name / image_name(k), img)
                 world = scene_with_board(room.scene, spec, texture, T_map_camera @ T_camera_board, cfg.sim.element_size_m)
-                wrc = world.raycasting_scene()
-                img = render_board_view(spec, texture, cam, rays, T_camera_board, background, rng, cfg.camera.noise_sigma_dn,
-                                        cfg.sim.calib_supersample)
-                jobs.append(pool.submit(write_image, out / "calib" / name / image_name(k), img))
                 sim = next(simulate_frames(world, meta, _static(T_map_lidar, stamp - period_ns, stamp + 2 * period_ns),
-                                           np.array([stamp]), cfg.lidar, seed + 5 + frame_id, wrc, first_frame_id=frame_id))
-                frames.append(sim.frame)
-                records.append(
-                    {"index": k, "device_stamp_ns": stamp, "host_stamp_ns": stamp + int(cfg.camera.host_latency_ms * 1e6),
-                     "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db, "lidar_frame_id": frame_id}
-                )
-                truths.append(view_truth(spec, cam, T_camera_lidar, T_camera_board))
-                frame_id += 1
+                                           np.array([stamp]), cfg.lidar, seed + 5 + frame_id, first_frame_id=frame_id))
+                record = {"index": k, "device_stamp_ns": stamp, "host_stamp_ns": stamp + int(cfg.camera.host_latency_ms * 1e6),
+                          "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db, "lidar_frame_id": frame_id}
+                return sim.frame, record, view_truth(spec, cam, T_camera_lidar, T_camera_board)
+
+            records, truths = [], []
+            for frame, record, truth in pool.map(view, range(len(poses))):
+                frames.append(frame)
+                records.append(record)
+                truths.append(truth)
                 prog.update()
+            first_id += len(poses)
             write_frames_csv(out / "calib" / name / "frames.csv", records, ("lidar_frame_id",))
             with atomic_path(out / "gt" / f"calib_{name}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez_compressed(
@@ -250,7 +253,5 @@ def _calibration_captures(out: Path, room: Room, meta: OusterMeta, cam: CameraMo
                     T_map_lidar=T_map_lidar,
                 )
             counts[name] = (str(spec), len(poses))
-        for j in jobs:
-            j.result()
     write_frames(out / "calib" / "lidar.pcap", out / "calib" / "lidar.json", frames, meta)
     return counts

@@ -369,8 +369,28 @@ def encode_frame(frame: LidarFrame, meta: OusterMeta) -> np.ndarray:
         px[f"b{off}"] = val.astype(word_dtype[off])
     raw = pk.view(np.uint8).reshape(n, lay.size)
     if lay.profile != LEGACY:
-        pk["crc"] = crc64_xz(raw[:, :-8])
+        pk["crc"] = packet_crcs(raw, meta)
     return raw
+
+
+@lru_cache(maxsize=8)
+def _sdk_packet_format(meta: OusterMeta):
+    """ouster-sdk's PacketFormat for `meta` (its C++ CRC is ~40x faster than ours), or None without the SDK."""
+    try:
+        from ouster.sdk import core
+
+        from limrsf.drivers.ouster_meta import meta_to_json
+    except ImportError:
+        return None
+    return core.PacketFormat(core.SensorInfo(meta_to_json(meta)))
+
+
+def packet_crcs(raw: np.ndarray, meta: OusterMeta) -> np.ndarray:
+    """(N,) footer CRC-64/XZ of (N, size) packets (over all bytes but the last 8)."""
+    pf = _sdk_packet_format(meta)
+    if pf is None:
+        return crc64_xz(raw[:, :-8])
+    return np.fromiter((pf.calculate_crc(row) for row in raw), dtype=np.uint64, count=len(raw))
 
 
 # ---- assembling frames ----------------------------------------------------------------------------------

@@ -58,7 +58,7 @@ class SimConfig:
     small_room_width_m: float = 5.0
     element_size_m: float = 0.1  # edge of the surface elements coverage is counted on
     duration_s: float = 90.0  # handheld walk
-    small_duration_s: float = 8.0
+    small_duration_s: float = 6.0
     walk_speed_mps: float = 0.8
     carry_height_m: float = 1.35  # LiDAR height above the floor while walking
     camera_rate_hz: float = 1.0  # rendered camera frames per second (the real camera runs at 30)

@@ -123,7 +123,8 @@ def image_name(index: int) -> str:
 
 def write_image(path: str | Path, rgb: np.ndarray, compression: int = 1) -> None:
     """Write an RGB uint8 image as PNG atomically (fast compression: these are large, textured images)."""
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
     if not ok:
         raise LimrsfError("could not encode PNG", path)
     with atomic_path(path) as tmp:

@@ -32,13 +32,20 @@ def test_points_behind_are_flagged():
     assert front.tolist() == [False, True] and np.isnan(uv[0]).all()
 
 
-def test_pixel_rays_are_unit_and_reproject(tmp_path):
+def test_pixel_rays_are_unit_and_reproject():
     cam = CameraModel(64, 48, 50.0, 50.0, 31.5, 23.5, "plumb_bob", (-0.2, 0.05, 0.0, 0.0, 0.0))
     rays = cam.pixel_rays()
-    assert np.allclose(np.linalg.norm(rays, axis=2), 1.0)
-    uv, _ = cam.project(rays.reshape(-1, 3))
+    assert np.allclose(np.linalg.norm(rays, axis=2), 1.0, atol=1e-6)
+    uv, _ = cam.project(rays.reshape(-1, 3).astype(np.float64))
     v, u = np.mgrid[0:48, 0:64]
-    assert np.max(np.abs(uv - np.column_stack([u.ravel(), v.ravel()]))) < 1e-6
+    assert np.max(np.abs(uv - np.column_stack([u.ravel(), v.ravel()]))) < 1e-4  # float32 rays
+
+
+def test_interpolated_pixel_rays_stay_within_a_thousandth_of_a_pixel():
+    cam = MODELS[0]
+    uv, _ = cam.project(cam.pixel_rays(step=4).reshape(-1, 3).astype(np.float64))
+    v, u = np.mgrid[0 : cam.height, 0 : cam.width]
+    assert np.max(np.abs(uv - np.column_stack([u.ravel(), v.ravel()]))) < 1e-3
 
 
 def test_camera_yaml_round_trip_and_errors(tmp_path):

@@ -83,11 +83,14 @@ def test_config_show_reflects_file_and_overrides(tmp_path):
     assert "poisson_depth = 11" in r.stdout and "percentile = 55.0" in r.stdout and "[lidar]" in r.stdout
 
 
-def test_sim_room_small_from_the_command_line(tmp_path):
-    r = run("--quiet", "sim", "room", "--small", "--out", str(tmp_path / "s"), "--seed", "2")
+def test_sim_room_small_from_the_command_line_is_deterministic(tmp_path, small_session):
+    """Same seed as the `small_session` fixture (simulated through the Python API): byte-identical outputs."""
+    r = run("--quiet", "sim", "room", "--small", "--out", str(tmp_path / "s"), "--seed", "7")
     assert r.returncode == 0, r.stderr
     assert "LiDAR frames" in r.stdout and (tmp_path / "s" / "session.yaml").is_file()
     assert r.stderr == ""  # --quiet: no progress lines
+    for rel in ("lidar.pcap", "camera/000001.png", "calib/charuco/000002.png", "calib/lidar.pcap", "gt/trajectory.tum"):
+        assert (tmp_path / "s" / rel).read_bytes() == (small_session / rel).read_bytes(), rel
 
 
 def test_parser_is_buildable_without_side_effects():
