@@ -62,6 +62,29 @@ def cmd_sim_room(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_info(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.drivers.info import describe
+
+    info = describe(args.path, getattr(args, "meta", None))
+    for key, value in info.items():
+        if key == "topics":
+            print("topics:")
+            for t in value:
+                print(f"  {t['name']:<32} {t['type']:<36} {t['count']}")
+        else:
+            print(f"{key}: {', '.join(map(str, value)) if isinstance(value, list) else value}")
+    write_json(args.json, info)
+    return 0
+
+
+def cmd_scan(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.drivers.scan_export import export_scan
+
+    frame_id, n = export_scan(args.pcap, args.out, args.meta, args.frame)
+    print(f"{args.out}: frame {args.frame} (frame_id {frame_id}), {n} points, sensor frame, metres")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from limrsf.demo import run_demo
 
@@ -119,11 +142,12 @@ def build_parser() -> _Parser:
     sp.add_argument("--seed", type=int, default=0, help="random seed (default 0): same seed, same session")
     sp.add_argument("--small", action="store_true", help="6 x 5 m room, 8 s walk, fewer views: for tests")
 
-    sp = add("info", "Describe a pcap (+json), a ROS bag, a session folder or a PLY.", _not_implemented("info"))
+    sp = add("info", "Describe a pcap (+json), a ROS bag, a session folder or a PLY.", cmd_info)
     sp.add_argument("path", type=_existing("path"), metavar="PATH")
+    sp.add_argument("--meta", type=_existing("file"), metavar="JSON", help="Ouster metadata of a pcap (default: PCAP with .json)")
     sp.add_argument("--json", metavar="PATH", help="write the description as JSON")
 
-    sp = add("scan", "Write one LiDAR frame of a pcap as a PLY point cloud (sensor frame, metres).", _not_implemented("scan"))
+    sp = add("scan", "Write one LiDAR frame of a pcap as a PLY point cloud (sensor frame, metres).", cmd_scan)
     sp.add_argument("pcap", type=_existing("file"), metavar="PCAP")
     sp.add_argument("--meta", type=_existing("file"), metavar="JSON", help="Ouster metadata (default: PCAP with .json)")
     sp.add_argument("--frame", type=int, default=0, metavar="N", help="frame index (default 0)")

@@ -83,6 +83,28 @@ def write_ply(
         fh.write(face_block)
 
 
+def ply_header(path: str | Path) -> tuple[str, list[tuple[str, int, list[str]]]]:
+    """(format, [(element, count, property names)]) from the header alone; LimrsfError if not a PLY."""
+    p = Path(path)
+    if not p.is_file():
+        raise LimrsfError("no such PLY file", p)
+    with open(p, "rb") as fh:
+        head = fh.read(65536)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        raise LimrsfError("not a PLY file (no 'ply' magic or no end_header)", p)
+    fmt, elements = "", []
+    for line in head[:end].decode("ascii", "replace").splitlines()[1:]:
+        tok = line.split()
+        if tok and tok[0] == "format":
+            fmt = tok[1]
+        elif tok and tok[0] == "element" and len(tok) == 3:
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok and tok[0] == "property" and elements:
+            elements[-1][2].append(tok[-1])
+    return fmt, elements
+
+
 def read_ply(path: str | Path) -> tuple[dict[str, np.ndarray], np.ndarray | None, dict[str, np.ndarray]]:
     """Read a PLY (binary little/big endian or ASCII): (vertex columns, faces (F, 3) or None, face columns).
 

@@ -1,0 +1,235 @@
+"""The session recorder: both live sensors into a session folder, with a live status line.
+
+The LiDAR's packets are written to `lidar.pcap` as they arrive (host receive stamps), and assembled on the way so
+that frames, dropped packets and incomplete frames are counted. Camera frames are written as PNGs by a small pool
+of writer threads; when the disk cannot keep up, frames are dropped and counted rather than stalling the camera.
+Ctrl-C, the duration, or a sensor that goes silent all end the recording the same way: every thread stops,
+everything received is flushed, `frames.csv` and `session.yaml` are written last, and the folder is a valid session.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from limrsf.drivers.ouster_live import OusterLive
+from limrsf.drivers.ouster_meta import write_meta
+from limrsf.drivers.ouster_packets import AssemblyStats, assemble_frames
+from limrsf.drivers.pcap_io import PcapWriter
+from limrsf.errors import LimrsfError
+from limrsf.frames import CameraFrame
+from limrsf.session import image_name, write_frames_csv, write_image, write_session_yaml
+
+LIDAR_WRITE_BATCH = 64  # packets per pcap write (one 1024-column frame)
+STATUS_INTERVAL_S = 0.5
+
+
+@dataclass
+class RecordStatus:
+    """A snapshot for the status line."""
+
+    elapsed_s: float = 0.0
+    lidar_packets: int = 0
+    lidar_frames: int = 0
+    lidar_dropped: int = 0  # packets missing inside frames + dropped by the socket buffer
+    camera_frames: int = 0
+    camera_dropped: int = 0  # frames the writers could not keep up with
+    disk_bytes: int = 0
+    disk_free_bytes: int = 0
+
+    def line(self) -> str:
+        e = max(self.elapsed_s, 1e-9)
+        return (f"{self.elapsed_s:6.1f} s  lidar {self.lidar_frames} frames ({self.lidar_frames / e:4.1f} Hz, "
+                f"{self.lidar_dropped} dropped pkts)  camera {self.camera_frames} frames ({self.camera_frames / e:4.1f} Hz, "
+                f"{self.camera_dropped} dropped)  disk {self.disk_bytes / 1e6:7.1f} MB ({self.disk_free_bytes / 1e9:.1f} GB free)")
+
+
+@dataclass
+class RecordResult:
+    out: Path
+    status: RecordStatus
+    stop_reason: str
+    lidar_stats: AssemblyStats = field(default_factory=AssemblyStats)
+
+
+class _Camera:
+    """The camera side: frames to PNGs through a bounded pool of writers."""
+
+    def __init__(self, source: Any, folder: Path, writers: int, queue: int) -> None:
+        self.source, self.folder = source, folder
+        self.pool = ThreadPoolExecutor(max_workers=writers, thread_name_prefix="png")
+        self.slots = threading.BoundedSemaphore(queue)
+        self.records: list[dict[str, Any]] = []
+        self.lock = threading.Lock()
+        self.written = 0
+        self.bytes = 0
+        self.dropped = 0
+        self.error: BaseException | None = None
+
+    def _write(self, index: int, frame: CameraFrame) -> None:
+        try:
+            path = self.folder / image_name(index)
+            write_image(path, frame.image)
+            size = path.stat().st_size
+            with self.lock:
+                self.bytes += size
+                self.records.append({"index": index, "device_stamp_ns": frame.device_stamp_ns,
+                                     "host_stamp_ns": frame.host_stamp_ns, "exposure_us": frame.exposure_us,
+                                     "gain_db": frame.gain_db})
+                self.written += 1
+        finally:
+            self.slots.release()
+
+    def run(self, stop: threading.Event, timeout_s: float) -> None:
+        index = 0
+        try:
+            for frame in self.source.frames(timeout_s):
+                if stop.is_set():
+                    break
+                if not self.slots.acquire(blocking=False):
+                    self.dropped += 1
+                    continue
+                self.pool.submit(self._write, index, frame)
+                index += 1
+        except BaseException as exc:  # noqa: BLE001 - reported by the recorder's main loop
+            self.error = exc
+        finally:
+            stop.set()
+
+    def finish(self) -> None:
+        self.pool.shutdown(wait=True)
+        write_frames_csv(self.folder / "frames.csv", sorted(self.records, key=lambda r: r["index"]))
+
+
+PCAP_RECORD_OVERHEAD = 16 + 42  # pcap record header + Ethernet/IPv4/UDP headers, bytes
+
+
+def record_session(
+    out: str | Path,
+    lidar: OusterLive,
+    camera: Any | None,
+    duration_s: float | None = None,
+    on_status: Callable[[RecordStatus], None] | None = None,
+    stop_event: threading.Event | None = None,
+    camera_timeout_s: float = 3.0,
+    image_writers: int = 2,
+    image_queue: int = 16,
+) -> RecordResult:
+    """Record until `duration_s`, `stop_event`, Ctrl-C, or a sensor goes silent; return what was recorded.
+
+    `camera` is a started-or-not CameraSource (see `drivers.camera_source`), or None for a LiDAR-only session.
+    """
+    out = Path(out)
+    if (out / "session.yaml").exists():
+        raise LimrsfError("already holds a session; choose another folder", out)
+    (out / "camera").mkdir(parents=True, exist_ok=True)
+    write_meta(out / "lidar.json", lidar.meta)
+    stop = stop_event or threading.Event()
+    stats = AssemblyStats()
+    counts = {"packets": 0, "frames": 0}
+    lidar_error: list[BaseException] = []
+    t0 = time.monotonic()
+
+    def lidar_loop(writer: PcapWriter) -> None:
+        batch: list[bytes] = []
+        stamps: list[int] = []
+
+        def tee():
+            for host_ns, payload in lidar.packets():
+                batch.append(payload)
+                stamps.append(host_ns)
+                counts["packets"] += 1
+                if len(batch) >= LIDAR_WRITE_BATCH:
+                    writer.write(batch, stamps, dst_port=lidar.settings.lidar_port)
+                    batch.clear()
+                    stamps.clear()
+                yield payload
+                if stop.is_set():
+                    return
+
+        try:
+            for _ in assemble_frames(tee(), lidar.meta, stats, batch=LIDAR_WRITE_BATCH):
+                counts["frames"] += 1
+        except BaseException as exc:  # noqa: BLE001 - reported by the main loop
+            lidar_error.append(exc)
+        finally:
+            if batch:
+                writer.write(batch, stamps, dst_port=lidar.settings.lidar_port)
+            stop.set()
+
+    cam = _Camera(camera, out / "camera", image_writers, image_queue) if camera is not None else None
+    status = RecordStatus()
+    reason = "stopped"
+    with PcapWriter(out / "lidar.pcap") as writer:
+        threads = [threading.Thread(target=lidar_loop, args=(writer,), name="lidar", daemon=True)]
+        if cam is not None:
+            camera.start()
+            threads.append(threading.Thread(target=cam.run, args=(stop, camera_timeout_s), name="camera", daemon=True))
+        for th in threads:
+            th.start()
+        try:
+            while not stop.is_set():
+                stop.wait(STATUS_INTERVAL_S)
+                status = _snapshot(t0, counts, stats, lidar, cam, out)
+                if on_status:
+                    on_status(status)
+                if duration_s is not None and status.elapsed_s >= duration_s:
+                    reason = f"duration {duration_s:g} s reached"
+                    break
+        except KeyboardInterrupt:
+            reason = "interrupted (Ctrl-C)"
+        finally:
+            stop.set()
+            lidar.stop()
+            if camera is not None:
+                camera.stop()
+            for th in threads:
+                th.join(timeout=10.0)
+    if cam is not None:
+        cam.finish()
+    if lidar.gone:
+        reason = f"LiDAR went silent: {lidar.gone_message}"
+    elif lidar_error:
+        reason = f"LiDAR failed: {lidar_error[0]}"
+    elif cam is not None and cam.error is not None:
+        reason = f"camera stopped: {cam.error}"
+    status = _snapshot(t0, counts, stats, lidar, cam, out)
+    write_session_yaml(out, {
+        "created_by": "limrsf record",
+        "stop_reason": reason,
+        "lidar": {"pcap": "lidar.pcap", "meta": "lidar.json", "frames": counts["frames"], "host": lidar.hostname,
+                  "lidar_mode": lidar.meta.lidar_mode, "udp_profile": lidar.meta.udp_profile_lidar,
+                  "sensor": lidar.meta.prod_line, "packets": counts["packets"],
+                  "dropped_packets": stats.dropped_packets, "socket_dropped": lidar.stats.socket_dropped,
+                  "incomplete_frames": stats.frames - stats.complete_frames},
+        "camera": {"folder": "camera", "frames": status.camera_frames, "dropped": status.camera_dropped,
+                   **({"info": _plain(getattr(camera, "info", {}))} if camera is not None else {})},
+        "duration_s": round(status.elapsed_s, 3),
+    })
+    return RecordResult(out, status, reason, stats)
+
+
+def _plain(d: Any) -> dict[str, Any]:
+    """YAML-safe copy of a camera's info."""
+    if not isinstance(d, dict):
+        return {"description": str(d)}
+    return {str(k): (v if isinstance(v, (int, float, str, bool)) or v is None else str(v)) for k, v in d.items()}
+
+
+def _snapshot(t0, counts, stats: AssemblyStats, lidar: OusterLive, cam: _Camera | None, out: Path) -> RecordStatus:
+    from limrsf.drivers.ouster_packets import packet_size
+
+    used = counts["packets"] * (packet_size(lidar.meta) + PCAP_RECORD_OVERHEAD) + (cam.bytes if cam else 0)
+    free = shutil.disk_usage(out).free
+    return RecordStatus(
+        elapsed_s=time.monotonic() - t0, lidar_packets=counts["packets"], lidar_frames=counts["frames"],
+        lidar_dropped=stats.dropped_packets + lidar.stats.socket_dropped,
+        camera_frames=cam.written if cam else 0, camera_dropped=cam.dropped if cam else 0,
+        disk_bytes=used, disk_free_bytes=free,
+    )

@@ -1,0 +1,46 @@
+"""`limrsf scan`: one LiDAR frame of a pcap as a PLY point cloud (sensor frame, metres)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from limrsf.errors import LimrsfError
+from limrsf.frames import LidarFrame
+from limrsf.ply import write_ply
+
+
+def frame_to_ply(path: str | Path, frame: LidarFrame) -> int:
+    """Write the returns of `frame` (zero-range pixels dropped) with x, y, z and the sensor's channels."""
+    ok = frame.returns
+    xyz = frame.xyz[ok]
+    H, W = frame.shape
+    ring = np.broadcast_to(np.arange(H, dtype=np.uint16)[:, None], (H, W))[ok]
+    col = np.broadcast_to(np.arange(W, dtype=np.uint16)[None, :], (H, W))[ok]
+    t = (np.broadcast_to(frame.timestamps_ns[None, :], (H, W))[ok] - frame.timestamps_ns[frame.valid_columns].min())
+    write_ply(
+        path,
+        {
+            "x": xyz[:, 0].astype(np.float32), "y": xyz[:, 1].astype(np.float32), "z": xyz[:, 2].astype(np.float32),
+            "range": frame.range_mm[ok].astype(np.uint32), "reflectivity": frame.reflectivity[ok],
+            "signal": frame.signal[ok], "near_ir": frame.near_ir[ok], "ring": ring, "column": col,
+            "t": t.astype(np.uint32),
+        },
+        comments=(f"limrsf scan: frame {frame.frame_id}, Ouster sensor frame, metres; range in mm; t in ns from the first column",),
+    )
+    return int(ok.sum())
+
+
+def export_scan(pcap: str | Path, out: str | Path, meta: str | Path | None = None, index: int = 0) -> tuple[int, int]:
+    """Write frame number `index` (0-based, in capture order) of `pcap`; returns (frame_id, points)."""
+    from limrsf.drivers.ouster import read_frames
+
+    if index < 0:
+        raise LimrsfError(f"frame index must be >= 0, got {index}")
+    count = 0
+    for frame in read_frames(pcap, meta, backend="sdk"):
+        if count == index:
+            return frame.frame_id, frame_to_ply(out, frame)
+        count += 1
+    raise LimrsfError(f"has only {count} frames; frame {index} does not exist", pcap)
