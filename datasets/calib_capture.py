@@ -62,7 +62,7 @@ def sample_board_poses(
     spec: BoardSpec,
     cam: CameraModel,
     T_map_camera: np.ndarray,
-    room: Scene,
+    room: Scene | None,
     n: int,
     rng: np.random.Generator,
     distance_m: tuple[float, float] = (0.9, 2.6),
@@ -70,9 +70,13 @@ def sample_board_poses(
     margin_px: float = 25.0,
     max_tries: int = 20000,
 ) -> list[np.ndarray]:
-    """`n` poses T_camera_board: the whole board inside the image, clear of the room and not hidden by it."""
-    rc = room.raycasting_scene()
+    """`n` poses T_camera_board: the whole board inside the image, clear of the room and not hidden by it.
+
+    With `room` None the board floats in empty space (no collision or occlusion checks).
+    """
     import open3d as o3d
+
+    rc = room.raycasting_scene() if room is not None else None
 
     w, h = spec.outer_size_m
     centre = np.array([spec.pattern_size_m[0] / 2, spec.pattern_size_m[1] / 2, 0.0])
@@ -91,6 +95,9 @@ def sample_board_poses(
             continue
         # Facing the camera: the printed face (-z of the board) points towards it.
         if np.dot(T[:3, 2], T[:3, 3]) <= 0:
+            continue
+        if rc is None:
+            poses.append(T)
             continue
         pts_map = apply(T_map_camera @ T, probe)
         if np.min(rc.compute_distance(o3d.core.Tensor(pts_map.astype(np.float32))).numpy()) < 0.08:
@@ -206,3 +213,87 @@ def render_board_view(
     img = background.copy()
     img[r0:r1, c0:c1] = box
     return expose(img, rng, noise_sigma_dn)
+
+
+@dataclass(frozen=True)
+class IntrinsicsCapture:
+    """Board images for intrinsic calibration with their truth (no LiDAR, plain background)."""
+
+    images: list[np.ndarray]  # RGB uint8
+    views: list[BoardView]
+
+
+def intrinsics_capture(
+    spec: BoardSpec,
+    cam: CameraModel,
+    n_views: int,
+    seed: int,
+    noise_sigma_dn: float = 2.0,
+    distance_m: tuple[float, float] = (0.7, 2.2),
+    max_tilt_deg: float = 40.0,
+    supersample: int = 4,
+    background_grey: float = 0.45,
+) -> IntrinsicsCapture:
+    """`n_views` images of the board held at random poses filling the frame, as for an intrinsics calibration.
+
+    The board is drawn by exact ray-plane intersection through `cam` (with its distortion), edges anti-aliased;
+    the background is a plain grey wall with sensor noise. Deterministic by `seed`.
+    """
+    rng = np.random.default_rng(seed)
+    poses = sample_board_poses(spec, cam, np.eye(4), None, n_views, rng, distance_m, max_tilt_deg)
+    rays = cam.pixel_rays(step=4)
+    texture = board_texture(spec)
+    background = np.full((cam.height, cam.width, 3), background_grey, np.float32)
+    images, views = [], []
+    for k, T in enumerate(poses):
+        images.append(render_board_view(spec, texture, cam, rays, T, background, np.random.default_rng([seed, k]),
+                                        noise_sigma_dn, supersample))
+        views.append(view_truth(spec, cam, np.eye(4), T))
+    return IntrinsicsCapture(images, views)
+
+
+@dataclass(frozen=True)
+class ExtrinsicsCapture:
+    """Board views seen by the static rig in the room: truth and one simulated LiDAR frame per view."""
+
+    spec: BoardSpec
+    views: list[BoardView]
+    lidar_frames: list  # per view, a list of LidarFrames (the board held still for a moment)
+    meta: object  # OusterMeta of the frames
+    T_camera_lidar: np.ndarray
+    T_map_lidar: np.ndarray
+
+
+def extrinsics_capture(
+    room: Scene,
+    spec: BoardSpec,
+    cam: CameraModel,
+    T_camera_lidar: np.ndarray,
+    T_map_lidar: np.ndarray,
+    n_views: int,
+    seed: int,
+    lidar_cfg,
+    distance_m: tuple[float, float] = (0.8, 2.2),
+    max_tilt_deg: float = 40.0,
+    frames_per_view: int = 1,
+) -> ExtrinsicsCapture:
+    """Board poses around the rig standing at `T_map_lidar`, with the LiDAR frame of each (no images rendered:
+    the truth's pixel corners stand in for detections, to which a test adds its own noise)."""
+    from limrsf.datasets.lidar_sim import simulate_frames
+    from limrsf.drivers.ouster_meta import os0_32_meta
+    from limrsf.trajectory import Trajectory
+
+    rng = np.random.default_rng(seed)
+    T_map_camera = T_map_lidar @ invert(T_camera_lidar)
+    poses = sample_board_poses(spec, cam, T_map_camera, room, n_views, rng, distance_m, max_tilt_deg)
+    meta = os0_32_meta(lidar_cfg.columns, lidar_cfg.rate_hz, lidar_cfg.udp_profile)
+    texture = board_texture(spec)
+    period = int(round(1e9 / meta.rate_hz))
+    static = Trajectory(np.array([0, (frames_per_view + 2) * period], np.int64), np.stack([T_map_lidar, T_map_lidar]))
+    starts = period * (1 + np.arange(frames_per_view, dtype=np.int64))
+    frames = []
+    for k, T in enumerate(poses):
+        world = scene_with_board(room, spec, texture, T_map_camera @ T, 0.1)
+        frames.append([s.frame for s in simulate_frames(world, meta, static, starts, lidar_cfg, seed * 1000 + k, static=True)])
+    return ExtrinsicsCapture(spec, [view_truth(spec, cam, T_camera_lidar, T) for T in poses], frames, meta,
+                             T_camera_lidar, T_map_lidar)

@@ -42,8 +42,13 @@ def simulate_frames(
     seed: int,
     raycaster: o3d.t.geometry.RaycastingScene | None = None,
     first_frame_id: int = 0,
+    static: bool = False,
 ) -> Iterator[SimulatedFrame]:
-    """Yield one simulated frame per start stamp; every column's stamp must lie inside the trajectory."""
+    """Yield one simulated frame per start stamp; every column's stamp must lie inside the trajectory.
+
+    With `static` the rig is taken not to move (the trajectory's first pose): the rays are cast once and every
+    frame is a new measurement of the same hits, with its own noise.
+    """
     rng = np.random.default_rng(seed)
     rc = raycaster if raycaster is not None else scene.raycasting_scene()
     direction, offset = xyz_lut(meta)
@@ -54,26 +59,31 @@ def simulate_frames(
     face_refl = scene.face_reflectivity().astype(np.float64)
     face_lum = scene.face_colors().astype(np.float64).mean(axis=1) / 255.0
     normals = scene.face_normals()
+    cast = None
     for k, start in enumerate(frame_starts_ns):
         stamps = column_stamps(meta, int(start))
-        T = trajectory.interpolate(stamps)  # (W, 4, 4) T_map_lidar per column
-        R, t = T[:, :3, :3], T[:, :3, 3]
-        Rt = np.swapaxes(R, 1, 2)  # batched (W, H, 3) @ (W, 3, 3): one rotation per column
-        o_map = np.swapaxes(np.matmul(origin_w, Rt) + t[:, None, :], 0, 1)
-        d_map = np.swapaxes(np.matmul(direction_w, Rt), 0, 1)
-        rays = np.concatenate([o_map, d_map], axis=2).reshape(-1, 6).astype(np.float32)
-        hit = rc.cast_rays(o3d.core.Tensor(rays))
-        t_hit = hit["t_hit"].numpy().astype(np.float64).reshape(H, W)
-        face = hit["primitive_ids"].numpy().astype(np.int64).reshape(H, W)
-        hit_ok = np.isfinite(t_hit)
-        true_range = np.where(hit_ok, t_hit + n_m, 0.0)
+        if cast is None or not static:
+            T = trajectory.interpolate(stamps if not static else stamps[:1].repeat(W))  # (W, 4, 4) per column
+            R, t = T[:, :3, :3], T[:, :3, 3]
+            Rt = np.swapaxes(R, 1, 2)  # batched (W, H, 3) @ (W, 3, 3): one rotation per column
+            o_map = np.swapaxes(np.matmul(origin_w, Rt) + t[:, None, :], 0, 1)
+            d_map = np.swapaxes(np.matmul(direction_w, Rt), 0, 1)
+            rays = np.concatenate([o_map, d_map], axis=2).reshape(-1, 6).astype(np.float32)
+            hit = rc.cast_rays(o3d.core.Tensor(rays))
+            t_hit = hit["t_hit"].numpy().astype(np.float64).reshape(H, W)
+            hit_face = hit["primitive_ids"].numpy().astype(np.int64).reshape(H, W)
+            hit_ok = np.isfinite(t_hit)
+            true_range = np.where(hit_ok, t_hit + n_m, 0.0)
+            fs = np.maximum(hit_face, 0)
+            cos_inc = np.abs(np.einsum("hwi,hwi->hw", normals[fs], d_map))
+            cast = (hit_ok, true_range, hit_face, cos_inc)
+        hit_ok, true_range, hit_face, cos_inc = cast
         measured = true_range + rng.normal(0.0, cfg.range_noise_m, size=(H, W))
         ok = hit_ok & (measured >= cfg.min_range_m) & (measured <= cfg.max_range_m)
         ok &= rng.random((H, W)) >= cfg.dropout_probability
         range_mm = np.where(ok, np.round(measured * 1000.0), 0).astype(np.uint32)
-        face = np.where(ok, face, -1)
+        face = np.where(ok, hit_face, -1)
         fsafe = np.maximum(face, 0)
-        cos_inc = np.abs(np.einsum("hwi,hwi->hw", normals[fsafe], d_map))
         refl = np.where(ok, face_refl[fsafe] * (0.75 + 0.5 * face_lum[fsafe]), 0.0)
         r_m = np.maximum(range_mm / 1000.0, 0.5)
         signal = np.where(ok, np.clip(refl * 40.0 * cos_inc / r_m**2 + rng.normal(0, 2, (H, W)), 1, 65535), 0)

@@ -5,22 +5,50 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from limrsf.config import Config
 
 
 def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_progress: bool = True) -> dict[str, str]:
     """Run the pipeline into `out` (session in `out/session`); return a one-line summary per stage."""
     from limrsf.datasets.sim_room import simulate_room
+    from limrsf.drivers.info import describe
+    from limrsf.drivers.ouster import open_meta_for, read_frames
+    from limrsf.drivers.scan_export import frame_to_ply
+    from limrsf.drivers.time_sync import associate, camera_facing_columns, reference_stamps
+    from limrsf.session import open_session
 
     out = Path(out)
+    steps = 2
     summary: dict[str, str] = {}
+
+    def step(k: int, text: str) -> None:
+        if show_progress:
+            print(f"[{k}/{steps}] {text}", flush=True)
+
     t = time.monotonic()
-    if show_progress:
-        print(f"[1/1] sim room{' (small)' if quick else ''} -> {out / 'session'}", flush=True)
+    step(1, f"sim room{' (small)' if quick else ''} -> {out / 'session'}")
     res = simulate_room(out / "session", cfg, seed=seed, small=quick, show_progress=show_progress)
     summary["sim"] = (
         f"{res.lidar_frames} LiDAR frames, {res.camera_frames} images, calibration views {res.calib_views}, "
         f"blind area {100 * res.blind_area_fraction:.1f}% ({time.monotonic() - t:.1f} s)"
+    )
+
+    t = time.monotonic()
+    step(2, "drivers: read the session back, export a scan, pair LiDAR and camera frames")
+    session = open_session(out / "session")
+    info = describe(session.root)
+    meta = open_meta_for(session.lidar_pcap)
+    frames = list(read_frames(session.lidar_pcap, backend="numpy"))
+    n_points = frame_to_ply(out / "scan_000.ply", frames[0])
+    mid = np.array([r.device_stamp_ns + int(r.exposure_us * 500) for r in session.camera_records()])
+    assoc = associate(reference_stamps(frames, camera_facing_columns(meta)), mid, int(0.5e9 / meta.rate_hz))
+    rep = assoc.report()
+    summary["drivers"] = (
+        f"{info['frames']} frames of {info['sensor']} {info['lidar_mode']}, scan_000.ply {n_points} points, "
+        f"{rep['paired']} LiDAR frames paired with a camera frame (|offset| <= {rep.get('offset_abs_max_ms', 0):.1f} ms) "
+        f"({time.monotonic() - t:.1f} s)"
     )
     summary["outputs"] = str(out)
     return summary

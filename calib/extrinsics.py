@@ -1,0 +1,412 @@
+"""LiDAR-camera extrinsic `T_camera_lidar` by PnP, with its uncertainty.
+
+Two sources of 2D-3D correspondences:
+- picked pairs (`pairs.csv`: pixel u, v and the LiDAR point x, y, z, e.g. from CloudCompare and an image viewer);
+- board views: the board's corners detected in the image, and the board found in the LiDAR frame taken at the same
+  time (`lidar_board`), whose fitted rectangle gives the corners' 3D positions.
+
+The solve: RANSAC PnP (SQPnP, EPnP as fallback) for a start, then Levenberg-Marquardt over every view jointly with
+a robust loss. With board views the refinement goes further by default: each view's board pose in the camera is a
+free parameter tied to its image corners (reprojection residuals), and every LiDAR return on the board must lie
+on that plane (point-to-plane residuals). The plane is what a 32-beam LiDAR measures well; the rectangle's in-plane
+position is not, so the corners from the rectangle only start the solve. Residuals are weighted by their robust
+sigmas, so the covariance from the Jacobian is in physical units; it is reported as 1-sigma rotation (degrees,
+RMS over the three axes) and translation (metres).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+from scipy.spatial.transform import Rotation
+
+from limrsf.camera import CameraModel
+from limrsf.config import ExtrinsicsConfig
+from limrsf.errors import LimrsfError
+from limrsf.transforms import apply, invert, make_transform
+
+
+@dataclass(frozen=True)
+class Pairs:
+    """2D-3D correspondences: pixels (N, 2), LiDAR points (N, 3) in metres, and a view index (N,)."""
+
+    uv: np.ndarray
+    xyz: np.ndarray
+    view: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.uv)
+
+
+@dataclass
+class ExtrinsicResult:
+    T_camera_lidar: np.ndarray
+    rms_px: float
+    sigma_rotation_deg: float
+    sigma_translation_m: float
+    covariance: np.ndarray  # (6, 6): rotation vector (rad) then translation (m), of T_camera_lidar
+    n_correspondences: int
+    n_inliers: int
+    method: str
+    per_view_rms_px: list[float] = field(default_factory=list)
+    plane_rms_m: float | None = None
+    n_plane_points: int = 0
+    T_initial: np.ndarray | None = None  # the PnP start, before the joint refinement
+
+    def report(self) -> dict:
+        t = self.T_camera_lidar[:3, 3]
+        return {
+            "rms_px": self.rms_px, "T_camera_lidar": self.T_camera_lidar.tolist(),
+            "translation_m": t.tolist(),
+            "quaternion_xyzw": Rotation.from_matrix(self.T_camera_lidar[:3, :3]).as_quat().tolist(),
+            "sigma_rotation_deg": self.sigma_rotation_deg, "sigma_translation_m": self.sigma_translation_m,
+            "n_correspondences": self.n_correspondences, "n_inliers": self.n_inliers, "method": self.method,
+            "per_view_rms_px": self.per_view_rms_px, "plane_rms_m": self.plane_rms_m,
+            "n_plane_points": self.n_plane_points,
+        }
+
+
+# ---- pairs.csv ------------------------------------------------------------------------------------------------
+
+
+def read_pairs(path: str | Path) -> Pairs:
+    """Read `pairs.csv` (header `u,v,x,y,z`, optional `view`); malformed rows raise LimrsfError with the line."""
+    p = Path(path)
+    if not p.is_file():
+        raise LimrsfError("no such correspondences file", p)
+    with open(p, newline="") as fh:
+        reader = csv.DictReader(fh)
+        cols = [c.strip() for c in (reader.fieldnames or [])]
+        missing = [c for c in ("u", "v", "x", "y", "z") if c not in cols]
+        if missing:
+            raise LimrsfError(f"pairs.csv lacks columns {', '.join(missing)} (header must be u,v,x,y,z[,view])", p)
+        rows = []
+        for n, row in enumerate(reader, start=2):
+            row = {k.strip(): v for k, v in row.items() if k is not None}
+            try:
+                rows.append([float(row[c]) for c in ("u", "v", "x", "y", "z")] + [float(row.get("view") or 0)])
+            except (TypeError, ValueError):
+                raise LimrsfError(f"line {n}: not numbers", p) from None
+    a = np.asarray(rows, dtype=float).reshape(-1, 6)
+    if not np.all(np.isfinite(a)):
+        raise LimrsfError("pairs.csv holds NaN or infinite values", p)
+    return Pairs(a[:, :2], a[:, 2:5], a[:, 5].astype(int))
+
+
+def write_pairs(path: str | Path, pairs: Pairs) -> None:
+    from limrsf.fileio import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["u", "v", "x", "y", "z", "view"])
+        for (u, v), (x, y, z), k in zip(pairs.uv, pairs.xyz, pairs.view):
+            w.writerow([f"{u:.4f}", f"{v:.4f}", f"{x:.6f}", f"{y:.6f}", f"{z:.6f}", int(k)])
+
+
+# ---- parameters and residuals ---------------------------------------------------------------------------------
+
+
+def _compose(T0: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """T0 perturbed by x = (rotation vector, translation): R = exp(w) R0, t = t0 + v."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(x[:3]).as_matrix() @ T0[:3, :3]
+    T[:3, 3] = T0[:3, 3] + x[3:6]
+    return T
+
+
+def _reprojection(cam: CameraModel, T: np.ndarray, xyz: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    proj, front = cam.project(apply(T, xyz))
+    r = proj - uv
+    r[~front] = 1e3  # a point behind the camera is as wrong as can be
+    return r
+
+
+def _sigmas(cov: np.ndarray) -> tuple[float, float]:
+    """(rotation 1-sigma in degrees, translation 1-sigma in metres), RMS over the axes."""
+    return float(np.degrees(np.sqrt(np.trace(cov[:3, :3])))), float(np.sqrt(np.trace(cov[3:, 3:])))
+
+
+def _robust_sigma(r: np.ndarray) -> float:
+    """1.4826 x median absolute deviation: the sigma that outliers do not inflate."""
+    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if len(r) else 0.0
+
+
+def _check_pairs(cam: CameraModel, pairs: Pairs, cfg: ExtrinsicsConfig) -> None:
+    if len(pairs) < 4:
+        raise LimrsfError(f"PnP needs at least 4 correspondences, got {len(pairs)}")
+    c = pairs.xyz - pairs.xyz.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    if s[0] < 1e-9 or s[1] / s[0] < cfg.min_spread_ratio:
+        raise LimrsfError("the 3D points are (nearly) collinear: a line does not fix the rotation about it; "
+                          "spread the points over the scene")
+    su = np.linalg.svd(pairs.uv - pairs.uv.mean(axis=0), compute_uv=False)
+    if su[1] < cfg.min_image_spread_px:
+        raise LimrsfError("the pixels are (nearly) collinear or bunched together in the image; spread them out")
+
+
+def _ransac_pnp(cam: CameraModel, pairs: Pairs, cfg: ExtrinsicsConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(T_camera_lidar, inlier mask) from RANSAC PnP: SQPnP first, EPnP if SQPnP finds nothing."""
+    obj = pairs.xyz.astype(np.float64).reshape(-1, 1, 3)
+    img = pairs.uv.astype(np.float64).reshape(-1, 1, 2)
+    dist = cam.D if cam.distortion_model != "equidistant" else None
+    if cam.distortion_model == "equidistant":
+        img = cv2.fisheye.undistortPoints(img, cam.K, cam.D, P=cam.K)
+        dist = np.zeros(5)
+    best = None
+    for flag in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP):
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            obj, img, cam.K, dist, flags=flag, reprojectionError=cfg.ransac_threshold_px,
+            confidence=cfg.ransac_confidence, iterationsCount=cfg.ransac_iterations,
+        )
+        if ok and inl is not None and len(inl) >= 4:
+            best = (rvec, tvec, inl.ravel())
+            break
+    if best is None:
+        raise LimrsfError("PnP found no consistent pose: check that the pixels and points really correspond")
+    rvec, tvec, inl = best
+    mask = np.zeros(len(pairs), bool)
+    mask[inl] = True
+    return make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel()), mask
+
+
+def _check_in_front(T: np.ndarray, xyz: np.ndarray) -> None:
+    z = apply(T, xyz)[:, 2]
+    if np.mean(z > 0) < 0.5:
+        raise LimrsfError("the solution puts the points behind the camera: the pairs are inconsistent "
+                          "(mirrored, or pixel and point columns swapped)")
+
+
+# ---- picked pairs -----------------------------------------------------------------------------------------------
+
+
+def solve_pairs(cam: CameraModel, pairs: Pairs, cfg: ExtrinsicsConfig = ExtrinsicsConfig()) -> ExtrinsicResult:
+    """T_camera_lidar from 2D-3D pairs: RANSAC PnP, then robust Levenberg-Marquardt, covariance from the Jacobian."""
+    _check_pairs(cam, pairs, cfg)
+    T0, inl = _ransac_pnp(cam, pairs, cfg)
+    _check_in_front(T0, pairs.xyz[inl])
+    xyz, uv = pairs.xyz[inl], pairs.uv[inl]
+    scale = max(_robust_sigma(_reprojection(cam, T0, xyz, uv).ravel()), cfg.min_sigma_px)
+
+    def fun(x):
+        return (_reprojection(cam, _compose(T0, x), xyz, uv) / scale).ravel()
+
+    sol = least_squares(fun, np.zeros(6), loss=cfg.robust_loss, f_scale=cfg.robust_scale, method="trf", x_scale="jac")
+    T = _compose(T0, sol.x)
+    res = _reprojection(cam, T, xyz, uv)
+    # Re-check the outliers against the refined pose, then the covariance on the inliers only.
+    all_res = np.linalg.norm(_reprojection(cam, T, pairs.xyz, pairs.uv), axis=1)
+    sigma = max(_robust_sigma(res.ravel()), cfg.min_sigma_px)
+    inl = all_res < max(cfg.ransac_threshold_px, cfg.outlier_sigmas * sigma * np.sqrt(2))
+    J = sol.jac * scale  # jacobian of pixel residuals
+    n_obs = 2 * int(inl.sum())
+    dof = max(n_obs - 6, 1)
+    s2 = float(np.sum(_reprojection(cam, T, pairs.xyz[inl], pairs.uv[inl]) ** 2) / dof)
+    cov = _covariance(J, s2)
+    _check_conditioning(cov, cfg)
+    srot, st = _sigmas(cov)
+    return ExtrinsicResult(T, float(np.sqrt(np.mean(np.sum(res**2, axis=1)))), srot, st, cov, len(pairs),
+                           int(inl.sum()), "pnp", _per_view(cam, T, pairs, inl), T_initial=T0)
+
+
+def _covariance(J: np.ndarray, s2: float) -> np.ndarray:
+    JtJ = J.T @ J
+    try:
+        return s2 * np.linalg.inv(JtJ)
+    except np.linalg.LinAlgError:
+        raise LimrsfError("the problem is degenerate: the correspondences do not fix all six degrees of freedom") from None
+
+
+def _check_conditioning(cov: np.ndarray, cfg: ExtrinsicsConfig) -> None:
+    srot, st = _sigmas(cov)
+    if not np.all(np.isfinite(cov)) or srot > cfg.max_sigma_rotation_deg or st > cfg.max_sigma_translation_m:
+        raise LimrsfError(
+            f"ill-conditioned: the data leave the pose uncertain by {srot:.2f} deg / {st:.3f} m (1 sigma); "
+            "use more, better spread correspondences (points at several depths, boards tilted several ways)"
+        )
+
+
+def _per_view(cam: CameraModel, T: np.ndarray, pairs: Pairs, inl: np.ndarray) -> list[float]:
+    out = []
+    for k in np.unique(pairs.view):
+        m = (pairs.view == k) & inl
+        if m.any():
+            r = _reprojection(cam, T, pairs.xyz[m], pairs.uv[m])
+            out.append(float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))
+    return out
+
+
+# ---- board views -----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """One calibration view: detected corners (ids into the board's corner list, pixels) and the LiDAR board."""
+
+    corners_board: np.ndarray  # (C, 3) the board's corners in its own frame, in id order
+    ids: np.ndarray  # (M,) int
+    uv: np.ndarray  # (M, 2)
+    lidar_points: np.ndarray  # (N, 3) returns on the board, LiDAR frame
+    lidar_candidates: tuple[np.ndarray, np.ndarray]  # two T_lidar_board (half a turn apart)
+
+    @property
+    def object_points(self) -> np.ndarray:
+        """(M, 3) board-frame positions of the detected corners."""
+        return self.corners_board[self.ids]
+
+
+def board_pose_in_camera(cam: CameraModel, corners_board: np.ndarray, ids: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """T_camera_board from one view's detected corners (iterative PnP on the planar board)."""
+    obj = corners_board[ids].reshape(-1, 1, 3).astype(np.float64)
+    img = uv.reshape(-1, 1, 2).astype(np.float64)
+    if len(ids) < 4:
+        raise LimrsfError(f"only {len(ids)} board corners detected; need at least 4")
+    if cam.distortion_model == "equidistant":
+        img = cv2.fisheye.undistortPoints(img, cam.K, cam.D, P=cam.K)
+        D = np.zeros(5)
+    else:
+        D = cam.D
+    ok, rvec, tvec = cv2.solvePnP(obj, img, cam.K, D, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise LimrsfError("could not solve the board's pose from its corners")
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, cam.K, D, rvec, tvec)
+    return make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())
+
+
+def _choose_orientations(T_cb: list[np.ndarray], views: list[BoardView]) -> list[np.ndarray]:
+    """Per view, the LiDAR rectangle pose (of its two half-turn candidates) that agrees with the other views."""
+    cands = [[Tc @ invert(Tl) for Tl in v.lidar_candidates] for Tc, v in zip(T_cb, views)]
+
+    def spread(ref: np.ndarray) -> tuple[float, list[int]]:
+        picks, total = [], 0.0
+        for c in cands:
+            d = [np.linalg.norm(Rotation.from_matrix(ref[:3, :3].T @ x[:3, :3]).as_rotvec()) for x in c]
+            picks.append(int(np.argmin(d)))
+            total += min(d)
+        return total, picks
+
+    best = min((spread(c0) for c0 in cands[0]), key=lambda sp: sp[0])
+    return [v.lidar_candidates[j] for v, j in zip(views, best[1])]
+
+
+def solve_board_views(
+    cam: CameraModel, views: list[BoardView], cfg: ExtrinsicsConfig = ExtrinsicsConfig(),
+    plane_refinement: bool | None = None,
+) -> ExtrinsicResult:
+    """T_camera_lidar from board views: PnP on rectangle corners, then the joint refinement (see module doc)."""
+    if len(views) < cfg.min_views:
+        raise LimrsfError(f"need at least {cfg.min_views} board views seen by both sensors, got {len(views)}")
+    T_cb = [board_pose_in_camera(cam, v.corners_board, v.ids, v.uv) for v in views]
+    T_lb = _choose_orientations(T_cb, views)
+    pairs = Pairs(
+        np.concatenate([v.uv for v in views]),
+        np.concatenate([apply(Tl, v.object_points) for Tl, v in zip(T_lb, views)]),
+        np.concatenate([np.full(len(v.ids), k) for k, v in enumerate(views)]),
+    )
+    start = solve_pairs(cam, pairs, cfg)
+    refine = cfg.plane_refinement if plane_refinement is None else plane_refinement
+    if not refine:
+        start.method = "pnp-board-corners"
+        return start
+    return _joint_refinement(cam, views, T_cb, start, cfg)
+
+
+def plane_moments_points(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Six points and a weight whose weighted squared residuals to any plane equal those of `points`.
+
+    A point-to-plane cost depends on the points only through their count, centroid and scatter; the centroid
+    plus and minus sqrt(3 lambda) along each principal axis reproduces all three, so a view of thousands of
+    returns costs the solver six residuals (same minimum, same Jacobian product J^T J).
+    """
+    c = points.mean(axis=0)
+    lam, vec = np.linalg.eigh(np.cov((points - c).T, bias=True))
+    a = np.sqrt(3.0 * np.clip(lam, 0.0, None))
+    offs = (vec * a[None, :]).T  # rows: principal axes scaled
+    virt = np.concatenate([c + offs, c - offs])
+    return virt, float(np.sqrt(len(points) / 6.0))
+
+
+def _plane_residuals(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Signed distances (m) of LiDAR points, mapped by T_camera_lidar, to the board plane of T_camera_board."""
+    n = Tc[:3, 2]
+    return apply(T, pts) @ n - n @ Tc[:3, 3]
+
+
+def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsConfig) -> ExtrinsicResult:
+    """Board poses and T_camera_lidar together: corner reprojections plus board returns on the board planes."""
+    K = len(views)
+    T0 = start.T_camera_lidar
+    # Noise levels from the data: corners from the per-view PnP, LiDAR from the spread about each view's plane
+    # (median-centred, since the starting extrinsic may still be off by a centimetre).
+    px_res = [_reprojection(cam, Tc, v.object_points, v.uv) for Tc, v in zip(T_cb, views)]
+    sigma_px = max(_robust_sigma(np.concatenate(px_res).ravel()), cfg.min_sigma_px)
+    pl_res = [_plane_residuals(T0, Tc, v.lidar_points) for Tc, v in zip(T_cb, views)]
+    sigma_m = max(_robust_sigma(np.concatenate([r - np.median(r) for r in pl_res])), cfg.min_sigma_m)
+    corner_ok = [np.linalg.norm(r, axis=1) < cfg.outlier_sigmas * sigma_px * np.sqrt(2) for r in px_res]
+    point_ok = [np.abs(r - np.median(r)) < cfg.outlier_sigmas * sigma_m for r in pl_res]
+    x = np.zeros(6 + 6 * K)
+    for _ in range(2):  # solve, drop what the solution calls outliers, solve again
+        x, J = _solve_joint(cam, views, T_cb, T0, corner_ok, point_ok, sigma_px, sigma_m, x)
+        T = _compose(T0, x[:6])
+        Tcs = [_compose(T_cb[k], x[6 + 6 * k : 12 + 6 * k]) for k in range(K)]
+        px_res = [_reprojection(cam, Tc, v.object_points, v.uv) for Tc, v in zip(Tcs, views)]
+        pl_res = [_plane_residuals(T, Tc, v.lidar_points) for Tc, v in zip(Tcs, views)]
+        new_corner_ok = [np.linalg.norm(r, axis=1) < cfg.outlier_sigmas * sigma_px * np.sqrt(2) for r in px_res]
+        new_point_ok = [np.abs(r) < cfg.outlier_sigmas * sigma_m for r in pl_res]
+        same = all(np.array_equal(a, b) for a, b in zip(new_corner_ok + new_point_ok, corner_ok + point_ok))
+        corner_ok, point_ok = new_corner_ok, new_point_ok
+        if same:
+            break
+    # Covariance: residuals were in sigma units; scale by the fitted variance of the real residuals.
+    sq = sum(float(np.sum(r[m] ** 2)) for r, m in zip(px_res, corner_ok)) / sigma_px**2
+    sq += sum(float(np.sum(r[m] ** 2)) for r, m in zip(pl_res, point_ok)) / sigma_m**2
+    n_obs = 2 * sum(int(m.sum()) for m in corner_ok) + sum(int(m.sum()) for m in point_ok)
+    s2 = sq / max(n_obs - len(x), 1)
+    cov = _covariance(J, s2)[:6, :6]
+    _check_conditioning(cov, cfg)
+    srot, st = _sigmas(cov)
+    per_view = [float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) for r, m in zip(px_res, corner_ok)]
+    all_px = np.concatenate([np.sum(r[m] ** 2, axis=1) for r, m in zip(px_res, corner_ok)])
+    all_pl = np.concatenate([r[m] ** 2 for r, m in zip(pl_res, point_ok)])
+    return ExtrinsicResult(
+        T, float(np.sqrt(np.mean(all_px))), srot, st, cov, start.n_correspondences, start.n_inliers,
+        "joint-board-planes", per_view, float(np.sqrt(np.mean(all_pl))), int(len(all_pl)),
+        T_initial=start.T_camera_lidar,
+    )
+
+
+def _solve_joint(cam, views, T_cb, T0, corner_ok, point_ok, sigma_px, sigma_m, x0) -> tuple[np.ndarray, np.ndarray]:
+    """One Levenberg-Marquardt solve of the joint problem; returns the parameters and the dense Jacobian."""
+    K = len(views)
+    virtual = [plane_moments_points(v.lidar_points[m]) for v, m in zip(views, point_ok)]
+    obj = [v.object_points[m] for v, m in zip(views, corner_ok)]
+    uv = [v.uv[m] for v, m in zip(views, corner_ok)]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        T = _compose(T0, x[:6])
+        out = []
+        for k in range(K):
+            Tc = _compose(T_cb[k], x[6 + 6 * k : 12 + 6 * k])
+            out.append((_reprojection(cam, Tc, obj[k], uv[k]) / sigma_px).ravel())
+            pts, w = virtual[k]
+            out.append(_plane_residuals(T, Tc, pts) * (w / sigma_m))
+        return np.concatenate(out)
+
+    n_px = [2 * len(o) for o in obj]
+    n_res = sum(n_px) + 6 * K
+    sparsity = lil_matrix((n_res, 6 + 6 * K), dtype=np.int8)
+    row = 0
+    for k in range(K):
+        sparsity[row : row + n_px[k], 6 + 6 * k : 12 + 6 * k] = 1
+        row += n_px[k]
+        sparsity[row : row + 6, :6] = 1
+        sparsity[row : row + 6, 6 + 6 * k : 12 + 6 * k] = 1
+        row += 6
+    sol = least_squares(fun, x0, jac_sparsity=sparsity, method="trf", x_scale="jac")
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+    return sol.x, J

@@ -1,0 +1,222 @@
+"""Find a calibration board in one LiDAR frame: its plane, its points, and the known rectangle fitted to them.
+
+The board is found as a planar patch of the board's size. In an organised frame (H x W range image) the image is
+cut at depth jumps into connected segments, and each segment is a candidate: a board held in the air is bounded
+by jumps to what lies behind it. An unorganised cloud (a 1 x N frame from a bag) falls back to peeling RANSAC
+planes off the cloud and clustering each plane's inliers. The candidate whose extent in its plane matches the
+board's outer rectangle wins. The plane is then refined by least
+squares; the rectangle's in-plane pose comes from the minimum-area rectangle around the points, which is good to
+a centimetre or two: enough to start PnP, not enough to finish it (the plane itself is what the joint
+refinement uses). A rectangle is symmetric under a half turn about its normal, so both poses are returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from limrsf.boards import BoardSpec
+from limrsf.errors import LimrsfError
+
+MAX_RANGE_M = 6.0  # boards further away get too few rings to fit
+PLANE_THRESHOLD_M = 0.03  # RANSAC inlier distance (3 sigma of the OS0-32's range noise)
+RING_GAP_RAD = np.radians(2.9)  # OS0-32: 90 degrees over 32 rings
+CLUSTER_EPS_RING_GAPS = 1.5
+CLUSTER_EPS_MIN_M = 0.05
+MIN_POINTS = 40
+MAX_PLANES = 12
+PLANES_PER_SEGMENT = 4
+SIZE_TOLERANCE = (0.2, 0.45)  # relative width / height mismatch allowed (height: sparse rings)
+JUMP_M = 0.05  # neighbouring pixels further apart in range than this (+ a fraction of the range) are cut apart
+JUMP_FRACTION = 0.05  # a board tilted 40 degrees at 3 m steps ~10 cm between rings
+
+
+@dataclass(frozen=True)
+class LidarBoard:
+    points: np.ndarray  # (N, 3) board returns, LiDAR frame
+    normal: np.ndarray  # (3,) unit plane normal, pointing towards the sensor
+    distance_m: float  # plane: normal . p + distance_m = 0
+    rms_m: float  # RMS point-to-plane distance of the inliers
+    T_lidar_board: np.ndarray  # (4, 4) rectangle fit (board frame of limrsf.boards)
+    T_lidar_board_flipped: np.ndarray  # the same rectangle turned half a turn about its normal
+
+    def candidates(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.T_lidar_board, self.T_lidar_board_flipped
+
+
+def _fit_plane(pts: np.ndarray) -> tuple[np.ndarray, float, float]:
+    c = pts.mean(axis=0)
+    _, s, vt = np.linalg.svd(pts - c, full_matrices=False)
+    n = vt[2]
+    if np.dot(n, c) > 0:  # point the normal back at the sensor (origin)
+        n = -n
+    d = -float(np.dot(n, c))
+    rms = float(np.sqrt(np.mean((pts @ n + d) ** 2)))
+    return n, d, rms
+
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two in-plane unit axes; the first as horizontal as the plane allows (LiDAR z is up)."""
+    up = np.array([0.0, 0.0, 1.0])
+    a = np.cross(up, n)
+    if np.linalg.norm(a) < 1e-6:
+        a = np.cross(np.array([1.0, 0.0, 0.0]), n)
+    a /= np.linalg.norm(a)
+    return a, np.cross(n, a)
+
+
+def _rectangle(pts: np.ndarray, n: np.ndarray, d: float, spec: BoardSpec) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """(centre (3,), extent along the long side, along the short side, unit long-side axis (3,))."""
+    a, b = _plane_basis(n)
+    c0 = pts.mean(axis=0)
+    uv = np.stack([(pts - c0) @ a, (pts - c0) @ b], axis=1).astype(np.float32)
+    (cu, cv), (w, h), ang = cv2.minAreaRect(uv)
+    th = np.radians(ang)
+    e1 = np.cos(th) * a + np.sin(th) * b
+    e2 = -np.sin(th) * a + np.cos(th) * b
+    if h > w:
+        w, h, e1 = h, w, e2
+    centre = c0 + cu * a + cv * b
+    centre = centre - (np.dot(n, centre) + d) * n
+    return centre, float(w), float(h), e1
+
+
+def _trim(cl: np.ndarray, spec: BoardSpec) -> np.ndarray:
+    """Drop points further from the cluster's median than the board's half diagonal (other surfaces that
+    graze the board's plane at its rim)."""
+    half_diag = 0.5 * float(np.hypot(*spec.outer_size_m))
+    return cl[np.linalg.norm(cl - np.median(cl, axis=0), axis=1) <= 1.05 * half_diag]
+
+
+def _match(cl: np.ndarray, spec: BoardSpec) -> float | None:
+    """How far a planar cluster's extent is from the board's (lower is better), None if it is no board."""
+    W, H = spec.outer_size_m
+    long_side, short_side = max(W, H), min(W, H)
+    if len(cl) < MIN_POINTS:
+        return None
+    n, d, rms = _fit_plane(cl)
+    if rms > PLANE_THRESHOLD_M:
+        return None
+    _, w, h, _ = _rectangle(cl, n, d, spec)
+    ew, eh = abs(w - long_side) / long_side, abs(h - short_side) / short_side
+    if ew <= SIZE_TOLERANCE[0] and eh <= SIZE_TOLERANCE[1] and w <= long_side * 1.05 and h <= short_side * 1.05:
+        return ew + eh
+    return None
+
+
+def range_segments(xyz: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
+    """Split a destaggered (H, W, 3) image into segments bounded by depth jumps; (N, 3) points per segment.
+
+    Neighbouring pixels (left/right, with the revolution wrapping around, and up/down) are joined when their
+    ranges differ by less than JUMP_M + JUMP_FRACTION x range; segments are the connected components.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    H, W = valid.shape
+    r = np.linalg.norm(xyz, axis=2)
+    ok = valid & (r > 0) & (r < MAX_RANGE_M)
+    thr = JUMP_M + JUMP_FRACTION * r
+    idx = np.arange(H * W).reshape(H, W)
+    a_h, b_h = idx, np.roll(idx, -1, axis=1)  # right neighbour, wrapping
+    a_v, b_v = idx[:-1], idx[1:]
+    a = np.concatenate([a_h.ravel(), a_v.ravel()])
+    b = np.concatenate([b_h.ravel(), b_v.ravel()])
+    rf, okf, tf = r.ravel(), ok.ravel(), thr.ravel()
+    keep = okf[a] & okf[b] & (np.abs(rf[a] - rf[b]) < np.minimum(tf[a], tf[b]))
+    g = coo_matrix((np.ones(keep.sum(), np.int8), (a[keep], b[keep])), shape=(H * W, H * W))
+    _, lab = connected_components(g, directed=False)
+    lab = np.where(okf, lab, -1)
+    counts = np.bincount(lab[lab >= 0])
+    pts = xyz.reshape(-1, 3)
+    return [pts[lab == k] for k in np.flatnonzero(counts >= MIN_POINTS)]
+
+
+def _planar_clusters(points: np.ndarray, max_planes: int) -> list[np.ndarray]:
+    """Peel up to `max_planes` RANSAC planes off `points`; each plane's inliers split into connected clusters."""
+    out = []
+    rest = points
+    for _ in range(max_planes):
+        if len(rest) < MIN_POINTS:
+            break
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
+        _, inl = pc.segment_plane(PLANE_THRESHOLD_M, 3, 300)
+        inl = np.asarray(inl)
+        if len(inl) < MIN_POINTS:
+            break
+        plane_pts = rest[inl]
+        # Neighbours on a plane are at most a ring gap apart: the gap grows with range.
+        eps = max(CLUSTER_EPS_MIN_M, CLUSTER_EPS_RING_GAPS * RING_GAP_RAD * float(np.median(np.linalg.norm(plane_pts, axis=1))))
+        labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(plane_pts)).cluster_dbscan(eps, 5))
+        out += [plane_pts[labels == lab] for lab in np.unique(labels[labels >= 0]) if (labels == lab).sum() >= MIN_POINTS]
+        rest = np.delete(rest, inl, axis=0)
+    return out
+
+
+def _best_board(clusters: list[np.ndarray], spec: BoardSpec) -> LidarBoard:
+    trimmed = [_trim(cl, spec) for cl in clusters]
+    scored = [(score, cl) for cl in trimmed if (score := _match(cl, spec)) is not None]
+    if not scored:
+        W, H = spec.outer_size_m
+        raise LimrsfError(f"no {W:.2f} x {H:.2f} m board-sized plane within {MAX_RANGE_M:g} m of the LiDAR")
+    return _board_from_cluster(min(scored, key=lambda sc: sc[0])[1], spec)
+
+
+def find_board_in_frame(frame, meta, spec: BoardSpec, seed: int = 0) -> LidarBoard:
+    """Locate the board in an organised LidarFrame (staggered, as read); unorganised frames use `find_board`.
+
+    Segments are cut at depth jumps first; within a segment (a board close to a wall may join it) planes are
+    peeled as in `find_board`.
+    """
+    from limrsf.drivers.ouster_geometry import destagger
+
+    if frame.shape[0] == 1:
+        return find_board(frame.points(), spec, seed)
+    o3d.utility.random.seed(seed)
+    segments = range_segments(destagger(meta, frame.xyz), destagger(meta, frame.returns))
+    diag = float(np.hypot(*spec.outer_size_m))
+    extent = [float(np.linalg.norm(seg.max(axis=0) - seg.min(axis=0))) for seg in segments]
+    # A board held in the air is a segment of its own: try those first, peel big segments only if need be.
+    small = [seg for seg, e in zip(segments, extent) if e <= 1.5 * diag]
+    try:
+        return _best_board([c for seg in small for c in _planar_clusters(seg, 1)], spec)
+    except LimrsfError:
+        large = [seg for seg, e in zip(segments, extent) if e > 1.5 * diag]
+        return _best_board([c for seg in large for c in _planar_clusters(seg, PLANES_PER_SEGMENT)], spec)
+
+
+def find_board(points: np.ndarray, spec: BoardSpec, seed: int = 0) -> LidarBoard:
+    """Locate `spec`'s board among (N, 3) LiDAR-frame points; LimrsfError if no board-sized plane is there."""
+    pts = points[(np.linalg.norm(points, axis=1) < MAX_RANGE_M) & np.all(np.isfinite(points), axis=1)]
+    o3d.utility.random.seed(seed)
+    return _best_board(_planar_clusters(pts, MAX_PLANES), spec)
+
+
+def _board_from_cluster(cl: np.ndarray, spec: BoardSpec) -> LidarBoard:
+    W, H = spec.outer_size_m
+    n, d, _ = _fit_plane(cl)
+    # Keep the points near the refined plane only (the RANSAC band is wider than the noise).
+    resid = cl @ n + d
+    cl = cl[np.abs(resid) < 3.0 * max(np.std(resid), 1e-3)]
+    n, d, rms = _fit_plane(cl)
+    centre, _, _, e_long = _rectangle(cl, n, d, spec)
+    z = -n  # printed face looks along -z, towards the sensor
+    x = e_long if W >= H else np.cross(z, e_long)
+    T = _board_pose(spec, centre, x, z)
+    T_flip = _board_pose(spec, centre, -x, z)
+    return LidarBoard(cl, n, d, rms, T, T_flip)
+
+
+def _board_pose(spec: BoardSpec, centre: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    x = x - np.dot(x, z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    pw, ph = spec.pattern_size_m
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = centre - R @ np.array([pw / 2, ph / 2, 0.0])
+    return T
