@@ -75,6 +75,27 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class ExtrinsicsConfig:
+    """LiDAR-camera extrinsic calibration by PnP (limrsf.calib.extrinsics)."""
+
+    ransac_threshold_px: float = 8.0  # RANSAC PnP inlier distance; board-rectangle corners are good to ~1 cm
+    ransac_confidence: float = 0.999
+    ransac_iterations: int = 2000
+    robust_loss: str = "soft_l1"  # scipy least_squares loss of the refinement
+    robust_scale: float = 2.0  # residuals beyond this many sigmas are down-weighted
+    outlier_sigmas: float = 4.0  # residuals beyond this many sigmas are left out of the covariance
+    min_sigma_px: float = 0.05  # floor of the estimated pixel noise
+    min_sigma_m: float = 0.002  # floor of the estimated LiDAR range noise
+    plane_refinement: bool = True  # refine jointly with point-to-plane residuals of the board returns
+    min_views: int = 3
+    min_spread_ratio: float = 0.02  # second / first singular value of the 3D points: below this, collinear
+    min_image_spread_px: float = 10.0
+    max_sigma_rotation_deg: float = 2.0  # a worse 1-sigma rotation means ill-conditioned data
+    max_sigma_translation_m: float = 0.2
+    max_time_gap_ms: float = 60.0  # camera image to LiDAR frame, for board views found by time
+
+
+@dataclass(frozen=True)
 class MeshConfig:
     """Stage 2 of the paper (Sec. 3.2, 4.3): Eq. 1-2 outlier removal, Eq. 3 normals, Eq. 4 Poisson, Eq. 5-6, Eq. 7."""
 
@@ -107,13 +128,46 @@ class ServeConfig:
 
 
 @dataclass(frozen=True)
+class CalibConfig:
+    """Camera intrinsics (`limrsf calib intrinsics`): board detection, robust fitting, mrcal, report images."""
+
+    # Detection
+    chessboard_detector: str = "classic"  # "classic" (findChessboardCorners + cornerSubPix) or "sb" (findChessboardCornersSB)
+    subpix_window_px: int = 11  # largest cornerSubPix half-window; smaller where the squares are small
+    subpix_window_fraction: float = 0.4  # half-window at most this fraction of the nearest-corner distance
+    subpix_max_iterations: int = 50
+    subpix_epsilon_px: float = 1e-4
+    charuco_min_markers: int = 2  # adjacent markers needed to interpolate a ChArUco corner (OpenCV's default)
+    charuco_legacy_pattern: bool = False  # OpenCV < 4.6 ChArUco layout (old boards with an even row count)
+    min_corners_per_view: int = 8  # a view with fewer detected corners is not used
+    min_views: int = 5  # fewer usable views is an error
+    workers: int = 0  # detection threads; 0: one per core
+    # Robust fitting (both backends): reject, refit, until nothing changes
+    outlier_sigma_multiple: float = 4.0  # corner rejected when |residual| > this x robust sigma (1.4826 MAD per axis)
+    view_rms_sigma_multiple: float = 3.0  # view rejected when its inlier RMS > this x robust sigma
+    max_view_outlier_fraction: float = 0.3  # view rejected when more of its corners than this are outliers
+    max_iterations: int = 6  # fits of the reject-and-refit loop
+    # mrcal backend
+    mrcal_lensmodel: str = "LENSMODEL_OPENCV8"
+    mrcal_splined_lensmodel: str = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=16_Ny=12_fov_x_deg=100"
+    mrcal_python: str = "/usr/bin/python3"  # the interpreter with Debian's python3-mrcal
+    mrcal_timeout_s: float = 900.0
+    # Report images and maps
+    coverage_cols: int = 8  # corner-coverage grid over the image
+    coverage_rows: int = 6
+    residual_arrow_px: float = 40.0  # drawn length of the 95th-percentile residual in the residual image
+
+
+@dataclass(frozen=True)
 class Config:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    extrinsics: ExtrinsicsConfig = field(default_factory=ExtrinsicsConfig)
     mesh: MeshConfig = field(default_factory=MeshConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     serve: ServeConfig = field(default_factory=ServeConfig)
+    calib: CalibConfig = field(default_factory=CalibConfig)
 
 
 def _coerce(value: Any, tp: Any, where: str) -> Any:
