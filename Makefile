@@ -5,8 +5,13 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.limrsf-installed
-# Debian packages the project needs at run time (open3d needs libusb and GL, OpenMP for open3d/kiss-icp).
-DEB_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libglib2.0-0
+# Debian packages the project needs: open3d (libusb, GL, OpenMP); Aravis 0.8 for GigE/USB3 Vision cameras with
+# the GObject typelibs PyGObject loads; the compiler and headers PyGObject/pycairo build from (pip, from source);
+# mrcal's command-line tools for the mrcal intrinsics backend.
+DEB_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libglib2.0-0 \
+	gir1.2-aravis-0.8 gir1.2-glib-2.0 libgirepository-1.0-1 libcairo2 libcairo-gobject2 \
+	gcc libc6-dev pkg-config libgirepository1.0-dev libcairo2-dev \
+	mrcal
 
 .PHONY: demo test setup system-deps clean bench
 

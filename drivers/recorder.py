@@ -209,17 +209,23 @@ def record_session(
                   "dropped_packets": stats.dropped_packets, "socket_dropped": lidar.stats.socket_dropped,
                   "incomplete_frames": stats.frames - stats.complete_frames},
         "camera": {"folder": "camera", "frames": status.camera_frames, "dropped": status.camera_dropped,
-                   **({"info": _plain(getattr(camera, "info", {}))} if camera is not None else {})},
+                   **({"info": _plain(camera.info.as_dict()), "stats": camera.stats.as_dict()} if camera is not None else {})},
         "duration_s": round(status.elapsed_s, 3),
     })
     return RecordResult(out, status, reason, stats)
 
 
-def _plain(d: Any) -> dict[str, Any]:
-    """YAML-safe copy of a camera's info."""
-    if not isinstance(d, dict):
-        return {"description": str(d)}
-    return {str(k): (v if isinstance(v, (int, float, str, bool)) or v is None else str(v)) for k, v in d.items()}
+def _plain(v: Any) -> Any:
+    """YAML-safe copy of a camera's info: tuples as lists, numpy scalars as numbers, anything else as text."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    if hasattr(v, "item"):
+        return v.item()
+    return str(v)
 
 
 def _snapshot(t0, counts, stats: AssemblyStats, lidar: OusterLive, cam: _Camera | None, out: Path) -> RecordStatus:

@@ -85,6 +85,44 @@ def cmd_scan(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace, cfg: Config) -> int:
+    import sys as _sys
+
+    from limrsf.drivers.camera_source import CameraSettings, open_camera
+    from limrsf.drivers.ouster_live import LiveSettings, OusterLive
+    from limrsf.drivers.ouster_meta import load_meta
+    from limrsf.drivers.recorder import record_session
+
+    live_settings = LiveSettings(
+        lidar_mode=args.lidar_mode, udp_profile=args.udp_profile, timestamp_mode=args.timestamp_mode,
+        lidar_port=args.lidar_port, imu_port=args.lidar_port + 1, timeout_s=args.lidar_timeout,
+    )
+    meta = load_meta(args.lidar_meta) if args.lidar_meta else None
+    cam_settings = CameraSettings(pixel_format=args.pixel_format, exposure_us=args.exposure_us, gain_db=args.gain_db,
+                                  frame_rate_hz=args.fps, trigger=args.trigger, ptp=args.ptp)
+    tty = _sys.stderr.isatty()
+    last = [0.0]
+
+    def status(st) -> None:
+        if args.quiet:
+            return
+        if tty:
+            _sys.stderr.write("\r" + st.line())
+        elif st.elapsed_s - last[0] >= 2.0:
+            last[0] = st.elapsed_s
+            _sys.stderr.write(st.line() + "\n")
+        _sys.stderr.flush()
+
+    with open_camera(args.camera, cam_settings) as camera, OusterLive(args.lidar, live_settings, meta=meta) as lidar:
+        res = record_session(args.out, lidar, camera, duration_s=args.duration, on_status=status)
+    if tty and not args.quiet:
+        _sys.stderr.write("\n")
+    st = res.status
+    print(f"session {res.out}: {st.lidar_frames} LiDAR frames, {st.camera_frames} camera frames "
+          f"({st.camera_dropped} dropped), {st.elapsed_s:.1f} s; stopped: {res.stop_reason}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from limrsf.demo import run_demo
 
@@ -153,11 +191,25 @@ def build_parser() -> _Parser:
     sp.add_argument("--frame", type=int, default=0, metavar="N", help="frame index (default 0)")
     sp.add_argument("--out", required=True, metavar="scan.ply")
 
-    sp = add("record", "Record a session folder from a live OS0-32 and camera.", _not_implemented("record"))
+    sp = add("record", "Record a session folder from a live OS0-32 and camera (Ctrl-C stops and saves).", cmd_record)
     sp.add_argument("--lidar", required=True, metavar="HOST", help="sensor hostname or IP")
-    sp.add_argument("--camera", required=True, metavar="ID", help="Aravis camera id or serial, or v4l2:/dev/videoN")
+    sp.add_argument("--camera", required=True, metavar="ID",
+                    help="Aravis camera id, serial, IP or name; 'fake' for Aravis's fake camera; v4l2:/dev/videoN")
     sp.add_argument("--out", required=True, metavar="DIR")
     sp.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    sp.add_argument("--lidar-meta", type=_existing("file"), metavar="JSON",
+                    help="sensor metadata: listen on the UDP port only, configure nothing over HTTP")
+    sp.add_argument("--lidar-port", type=int, default=7502)
+    sp.add_argument("--lidar-mode", default="1024x10", help="e.g. 1024x10, 1024x20, 2048x10")
+    sp.add_argument("--udp-profile", default="RNG19_RFL8_SIG16_NIR16")
+    sp.add_argument("--timestamp-mode", default=None, help="TIME_FROM_INTERNAL_OSC, TIME_FROM_SYNC_PULSE_IN or TIME_FROM_PTP_1588")
+    sp.add_argument("--lidar-timeout", type=float, default=2.0, metavar="S", help="stop when no packet for S s")
+    sp.add_argument("--pixel-format", default="BayerRG8")
+    sp.add_argument("--exposure-us", type=float)
+    sp.add_argument("--gain-db", type=float)
+    sp.add_argument("--fps", type=float, help="camera frame rate (free-running trigger)")
+    sp.add_argument("--trigger", default="free", help="free, software, or a hardware line such as Line0")
+    sp.add_argument("--ptp", action="store_true", help="enable IEEE 1588 on the camera")
 
     calib = add("calib", "Camera intrinsics and LiDAR-camera extrinsics.", None)
     csub = calib.add_subparsers(dest="calib_command", metavar="STEP", parser_class=_Parser)
