@@ -168,11 +168,36 @@ def _ransac_pnp(cam: CameraModel, pairs: Pairs, cfg: ExtrinsicsConfig) -> tuple[
             best = (rvec, tvec, inl.ravel())
             break
     if best is None:
+        if _dlt_front_fraction(cam, pairs) < 0.5:
+            raise LimrsfError("the points lie behind the camera for every pose that fits the pixels: the pairs are "
+                              "inconsistent (mirrored, or pixel and point columns swapped)")
         raise LimrsfError("PnP found no consistent pose: check that the pixels and points really correspond")
     rvec, tvec, inl = best
     mask = np.zeros(len(pairs), bool)
     mask[inl] = True
     return make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel()), mask
+
+
+def _dlt_front_fraction(cam: CameraModel, pairs: Pairs) -> float:
+    """Share of points in front of the camera for the linear (DLT) projection that fits the pairs best.
+
+    DLT ignores which side of the camera points are on (P and -P project alike); fixing the sign so that the
+    3x3 part is a rotation (det > 0) recovers it. Needs 6 pairs not all on one plane; 1.0 when it cannot tell.
+    """
+    if len(pairs) < 6:
+        return 1.0
+    xy = cam.undistort_points(pairs.uv)
+    X = np.column_stack([pairs.xyz, np.ones(len(pairs))])
+    A = np.zeros((2 * len(pairs), 12))
+    A[0::2, 0:4], A[0::2, 8:12] = X, -xy[:, :1] * X
+    A[1::2, 4:8], A[1::2, 8:12] = X, -xy[:, 1:2] * X
+    s, vt = np.linalg.svd(A)[1:]
+    if s[-2] < 1e-9 * s[0]:  # a one-parameter family: coplanar points, no answer
+        return 1.0
+    P = vt[-1].reshape(3, 4)
+    if np.linalg.det(P[:, :3]) < 0:
+        P = -P
+    return float(np.mean(X @ P[2] > 0))
 
 
 def _check_in_front(T: np.ndarray, xyz: np.ndarray) -> None:

@@ -226,15 +226,19 @@ def _calibration_captures(out: Path, room: Room, meta: OusterMeta, cam: CameraMo
                                         cfg.camera.noise_sigma_dn, cfg.sim.calib_supersample)
                 write_image(out / "calib" / name / image_name(k), img)
                 world = scene_with_board(room.scene, spec, texture, T_map_camera @ T_camera_board, cfg.sim.element_size_m)
-                sim = next(simulate_frames(world, meta, _static(T_map_lidar, stamp - period_ns, stamp + 2 * period_ns),
-                                           np.array([stamp]), cfg.lidar, seed + 5 + frame_id, first_frame_id=frame_id))
+                # The board is held still for a moment: several LiDAR frames around the image.
+                hold = cfg.sim.calib_hold_frames
+                starts = stamp + (np.arange(hold, dtype=np.int64) - hold // 2) * period_ns
+                sims = simulate_frames(world, meta, _static(T_map_lidar, starts[0] - period_ns, starts[-1] + 2 * period_ns),
+                                       starts, cfg.lidar, seed + 5 + frame_id, first_frame_id=frame_id * hold, static=True)
                 record = {"index": k, "device_stamp_ns": stamp, "host_stamp_ns": stamp + int(cfg.camera.host_latency_ms * 1e6),
-                          "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db, "lidar_frame_id": frame_id}
-                return sim.frame, record, view_truth(spec, cam, T_camera_lidar, T_camera_board)
+                          "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db,
+                          "lidar_frame_id": (frame_id * hold + hold // 2) % 65536}
+                return [sf.frame for sf in sims], record, view_truth(spec, cam, T_camera_lidar, T_camera_board)
 
             records, truths = [], []
-            for frame, record, truth in pool.map(view, range(len(poses))):
-                frames.append(frame)
+            for view_frames, record, truth in pool.map(view, range(len(poses))):
+                frames.extend(view_frames)
                 records.append(record)
                 truths.append(truth)
                 prog.update()

@@ -65,6 +65,7 @@ class SimConfig:
     small_camera_rate_hz: float = 0.5
     calib_views: int = 24  # board views rendered per board type
     small_calib_views: int = 6
+    calib_hold_frames: int = 5  # LiDAR frames per calibration view (the board held still for half a second)
     calib_supersample: int = 4  # anti-aliasing of board edges in calibration images
     camera_mount_xyz_m: tuple[float, ...] = (0.045, -0.01, 0.065)  # camera centre in the LiDAR frame
     camera_mount_rpy_deg: tuple[float, ...] = (0.8, -0.6, 1.1)  # mount error on top of the nominal axis change
@@ -155,7 +156,7 @@ class CalibConfig:
     # Report images and maps
     coverage_cols: int = 8  # corner-coverage grid over the image
     coverage_rows: int = 6
-    residual_arrow_px: float = 40.0  # drawn length of the 95th-percentile residual in the residual image
+    residual_arrow_px: float = 20.0  # drawn length of the 95th-percentile residual in the residual image
 
 
 @dataclass(frozen=True)

@@ -165,3 +165,19 @@ def test_bad_input_to_info_and_scan_is_one_line(small_session: Path, tmp_path: P
     r = _cli(*args, cwd=tmp_path)
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2"])
+def test_info_on_bags(small_session: Path, tmp_path: Path, fmt: str):
+    from limrsf.drivers.bag import write_bag
+    from limrsf.session import camera_frames
+
+    s = open_session(small_session)
+    frames = list(read_frames(s.lidar_pcap))[:4]
+    path = tmp_path / ("b.bag" if fmt == "ros1" else "b2")
+    write_bag(path, frames, list(camera_frames(s.camera_records()[:2])), fmt=fmt)
+    r = _cli("info", str(path), "--json", str(tmp_path / "b.json"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    info = json.loads((tmp_path / "b.json").read_text())
+    assert info["kind"] == "bag" and info["frames"] == 4 and info["images"] == 2
+    assert {t["name"]: t["count"] for t in info["topics"]} == {"/ouster/points": 4, "/camera/image_raw": 2}

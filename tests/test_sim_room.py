@@ -5,6 +5,7 @@ One small session (seed 7) is simulated per test run (fixture `small_session`).
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -161,11 +162,12 @@ def test_board_corners_project_where_the_image_shows_them(small_session: Path, b
 
 def test_calibration_lidar_frames_see_the_board(small_session: Path):
     truth = np.load(small_session / "gt" / "calib_charuco.npz")
-    frames = list(read_frames(small_session / "calib" / "lidar.pcap", small_session / "calib" / "lidar.json"))
-    n = len(truth["T_lidar_board"])
-    for k in range(n):
+    frames = {f.frame_id: f for f in read_frames(small_session / "calib" / "lidar.pcap", small_session / "calib" / "lidar.json")}
+    records = list(csv.DictReader(open(small_session / "calib" / "charuco" / "frames.csv")))
+    assert len(records) == len(truth["T_lidar_board"])
+    for k, rec in enumerate(records):
         T_bl = invert(truth["T_lidar_board"][k])
-        local = apply(T_bl, frames[k].points())
+        local = apply(T_bl, frames[int(rec["lidar_frame_id"])].points())
         spec = parse_board(str(truth["spec"]))
         oc = spec.outer_corners()
         on = (np.abs(local[:, 2]) < 0.05) & (local[:, 0] > oc[0, 0]) & (local[:, 0] < oc[2, 0]) & (local[:, 1] > oc[0, 1]) & (local[:, 1] < oc[2, 1])

@@ -1,0 +1,190 @@
+"""LiDAR-camera extrinsics on the synthetic rig: accuracy, honest uncertainty, degenerate input, the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from limrsf.boards import parse_board
+from limrsf.calib.extrinsics import BoardView, Pairs, read_pairs, solve_board_views, solve_pairs, write_pairs
+from limrsf.calib.lidar_board import find_board_in_frame
+from limrsf.config import Config
+from limrsf.datasets.camera_sim import blackfly_s_model
+from limrsf.errors import LimrsfError
+from limrsf.rig import read_extrinsics_yaml
+from limrsf.transforms import apply, invert, rotation_angle_deg
+
+EXTRINSIC_BOARD = "chessboard:11x8:0.1"  # a 1.4 x 1.1 m board, the size LiDAR-camera calibration wants
+N_SEEDS = 20
+N_VIEWS = 12
+HOLD_FRAMES = 5
+CORNER_NOISE_PX = 0.3
+
+
+def _one_seed(seed: int) -> tuple[float, float, float, float, int]:
+    """(rotation error deg, its 1-sigma, translation error m, its 1-sigma, views used) for one synthetic capture."""
+    from limrsf.datasets.calib_capture import extrinsics_capture
+    from limrsf.datasets.room import build_room
+    from limrsf.datasets.sim_room import calibration_rig_pose, rig_extrinsic
+
+    cfg = Config()  # LiDAR range noise 1 cm
+    room = build_room(cfg.sim, small=True, seed=0)
+    cam = blackfly_s_model(cfg.camera)
+    T_true = rig_extrinsic(cfg)
+    spec = parse_board(EXTRINSIC_BOARD)
+    cap = extrinsics_capture(room.scene, spec, cam, T_true, calibration_rig_pose(room, cfg), N_VIEWS, seed, cfg.lidar,
+                             distance_m=(1.2, 3.0), frames_per_view=HOLD_FRAMES)
+    rng = np.random.default_rng(1000 + seed)
+    views = []
+    for truth, frames in zip(cap.views, cap.lidar_frames):
+        found = []
+        for f in frames:
+            try:
+                found.append(find_board_in_frame(f, cap.meta, spec))
+            except LimrsfError:
+                pass
+        if not found:
+            continue
+        uv = truth.corners_px + rng.normal(0.0, CORNER_NOISE_PX, truth.corners_px.shape)
+        views.append(BoardView(spec.corner_points(), np.arange(len(uv)), uv,
+                               np.concatenate([b.points for b in found]), found[0].candidates()))
+    r = solve_board_views(cam, views, cfg.extrinsics)
+    return (rotation_angle_deg(r.T_camera_lidar, T_true), r.sigma_rotation_deg,
+            float(np.linalg.norm(r.T_camera_lidar[:3, 3] - T_true[:3, 3])), r.sigma_translation_m, len(views))
+
+
+@pytest.fixture(scope="module")
+def seed_results() -> np.ndarray:
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        return np.array(list(pool.map(_one_seed, range(N_SEEDS))))
+
+
+def test_board_extrinsics_accuracy_over_20_seeds(seed_results: np.ndarray):
+    rot, srot, trans, strans, used = seed_results.T
+    assert np.all(used >= 6)
+    assert rot.max() <= 0.05, rot
+    assert trans.max() <= 0.003, trans
+
+
+def test_reported_3_sigma_bounds_contain_the_truth(seed_results: np.ndarray):
+    rot, srot, trans, strans, _ = seed_results.T
+    assert np.mean(rot <= 3 * srot) >= 0.95 and np.mean(trans <= 3 * strans) >= 0.95
+    # ... and are not absurdly wide either.
+    assert np.median(srot) < 0.05 and np.median(strans) < 0.003
+
+
+def _picked_pairs(seed: int, n: int, noise_px: float):
+    """n well-spread LiDAR points in front of the camera (1.5-8 m), their pixels with noise."""
+    from limrsf.datasets.sim_room import rig_extrinsic
+
+    cfg = Config()
+    cam = blackfly_s_model(cfg.camera)
+    T = rig_extrinsic(cfg)
+    rng = np.random.default_rng(seed)
+    uv_true = np.column_stack([rng.uniform(60, cam.width - 60, n), rng.uniform(60, cam.height - 60, n)])
+    depth = rng.uniform(1.5, 8.0, n)
+    xy = cam.undistort_points(uv_true)
+    p_cam = np.column_stack([xy * depth[:, None], depth])
+    xyz = apply(invert(T), p_cam)
+    return cam, T, Pairs(uv_true + rng.normal(0, noise_px, (n, 2)), xyz, np.zeros(n, int))
+
+
+def test_manual_pairs_accuracy_at_1px():
+    errs = []
+    for seed in range(20):
+        cam, T, pairs = _picked_pairs(seed, 12, 1.0)
+        r = solve_pairs(cam, pairs)
+        errs.append((rotation_angle_deg(r.T_camera_lidar, T), np.linalg.norm(r.T_camera_lidar[:3, 3] - T[:3, 3])))
+        assert r.n_inliers == 12
+    e = np.array(errs)
+    assert e[:, 0].max() <= 0.3 and e[:, 1].max() <= 0.02, e
+
+
+def test_manual_pairs_reject_a_mismatched_pair():
+    cam, T, pairs = _picked_pairs(3, 15, 0.5)
+    uv = pairs.uv.copy()
+    uv[4] += (120.0, -80.0)  # a pair picked wrong
+    r = solve_pairs(cam, Pairs(uv, pairs.xyz, pairs.view))
+    assert r.n_inliers == 14
+    assert rotation_angle_deg(r.T_camera_lidar, T) < 0.3
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("few", "at least 4"), ("collinear", "collinear"), ("behind", "behind the camera"), ("tiny", "bunched together"),
+    ("far", "ill-conditioned"),
+])
+def test_degenerate_pairs_are_clear_errors(case: str, needle: str):
+    cam, T, pairs = _picked_pairs(5, 12, 0.5)
+    uv, xyz = pairs.uv, pairs.xyz
+    if case == "few":
+        uv, xyz = uv[:3], xyz[:3]
+    elif case == "collinear":
+        t = np.linspace(0, 1, 12)[:, None]
+        xyz = xyz[0] + t * (xyz[1] - xyz[0])
+        uv, _ = cam.project(apply(T, xyz))
+    elif case == "behind":
+        xyz = apply(invert(T), -apply(T, xyz))  # every point mirrored behind the camera
+    elif case in ("tiny", "far"):
+        # Coplanar points far away: a 2 cm patch at 30 m is a few pixels wide; a wall 50 m away fills the
+        # image but leaves the distance to it uncertain by metres at 1 px noise.
+        rng = np.random.default_rng(0)
+        half, depth = (0.01, 30.0) if case == "tiny" else (15.0, 50.0)
+        p_cam = np.column_stack([rng.uniform(-half, half, 12), rng.uniform(-0.7 * half, 0.7 * half, 12), np.full(12, depth)])
+        xyz = apply(invert(T), p_cam)
+        uv, _ = cam.project(p_cam)
+        uv = uv + rng.normal(0, 1.0, uv.shape)
+    with pytest.raises(LimrsfError, match=needle):
+        solve_pairs(cam, Pairs(uv, xyz, np.zeros(len(uv), int)))
+
+
+def test_pairs_csv_round_trip_and_errors(tmp_path: Path):
+    _, _, pairs = _picked_pairs(1, 8, 0.5)
+    write_pairs(tmp_path / "pairs.csv", pairs)
+    back = read_pairs(tmp_path / "pairs.csv")
+    assert np.allclose(back.uv, pairs.uv, atol=1e-4) and np.allclose(back.xyz, pairs.xyz, atol=1e-6)
+    (tmp_path / "bad.csv").write_text("u,v,x,y\n1,2,3,4\n")
+    with pytest.raises(LimrsfError, match="lacks columns z"):
+        read_pairs(tmp_path / "bad.csv")
+    (tmp_path / "bad2.csv").write_text("u,v,x,y,z\n1,2,3,4,zz\n")
+    with pytest.raises(LimrsfError, match="line 2"):
+        read_pairs(tmp_path / "bad2.csv")
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "limrsf", "--quiet", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_session_extrinsics_from_rendered_views(small_session: Path, tmp_path: Path):
+    """The whole chain on rendered images: detection, LiDAR board finding, the joint solve, the outputs."""
+    out = tmp_path / "extrinsics.yaml"
+    r = _cli("calib", "extrinsics", "--camera", str(small_session / "gt" / "camera.yaml"), "--session",
+             str(small_session), "--out", str(out), "--json", str(tmp_path / "e.json"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    T = read_extrinsics_yaml(out)
+    T_true = read_extrinsics_yaml(small_session / "gt" / "extrinsics.yaml")
+    rep = json.loads((tmp_path / "e.json").read_text())
+    assert rep["views_used"] >= 10 and rep["method"] == "joint-board-planes"
+    assert rotation_angle_deg(T, T_true) <= 0.05 and np.linalg.norm(T[:3, 3] - T_true[:3, 3]) <= 0.003
+    for key in ("rms_px", "T_camera_lidar", "sigma_rotation_deg", "sigma_translation_m", "n_correspondences", "n_inliers"):
+        assert key in rep
+    assert rep["tf2_static_transform_publisher"].startswith("ros2 run tf2_ros static_transform_publisher --x")
+    assert "<joint" in rep["urdf_joint"] and Path(rep["overlay"]).is_file()
+    assert "static_transform_publisher" in r.stdout
+
+
+def test_extrinsics_cli_bad_input(tmp_path: Path, small_session: Path):
+    (tmp_path / "pairs.csv").write_text("u,v,x,y,z\n1,2,3,4,5\n")
+    r = _cli("calib", "extrinsics", "--camera", str(small_session / "gt" / "camera.yaml"), "--correspondences",
+             str(tmp_path / "pairs.csv"), "--out", str(tmp_path / "e.yaml"), cwd=tmp_path)
+    assert r.returncode == 2 and "at least 4" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "e.yaml").exists()
+    r = _cli("calib", "extrinsics", "--camera", str(small_session / "gt" / "camera.yaml"), "--session",
+             str(tmp_path), "--out", str(tmp_path / "e.yaml"), cwd=tmp_path)
+    assert r.returncode == 2 and "session" in r.stderr and len(r.stderr.strip().splitlines()) == 1
