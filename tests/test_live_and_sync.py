@@ -143,7 +143,8 @@ def test_info_and_scan_commands(small_session: Path, tmp_path: Path, ouster_real
 @pytest.mark.parametrize(
     "setup, needle",
     [("empty.pcap", "empty"), ("trunc.pcap", "truncated"), ("notouster.pcap", "not Ouster sensor metadata"),
-     ("data.txt", "unknown kind of file"), ("frame", "frame 99 does not exist")],
+     ("data.txt", "unknown kind of file"), ("frame", "frame 99 does not exist"), ("other.pcap", "init_id"),
+     ("beams.pcap", "16")],
 )
 def test_bad_input_to_info_and_scan_is_one_line(small_session: Path, tmp_path: Path, setup: str, needle: str):
     src = small_session / "lidar.pcap"
@@ -160,6 +161,20 @@ def test_bad_input_to_info_and_scan_is_one_line(small_session: Path, tmp_path: P
         (tmp_path / "notouster.json").write_text('{"hello": "world"}')
     elif setup == "data.txt":
         target.write_text("x")
+    elif setup in ("other.pcap", "beams.pcap"):
+        # Packets from one sensor, metadata of another: another init_id, or a 16-beam sensor.
+        import dataclasses
+
+        from limrsf.drivers.ouster_meta import load_meta, write_meta
+
+        target.write_bytes(src.read_bytes())
+        meta = load_meta(small_session / "lidar.json")
+        if setup == "other.pcap":
+            meta = dataclasses.replace(meta, init_id=meta.init_id + 1)
+        else:
+            meta = dataclasses.replace(meta, pixels_per_column=16, beam_altitude_deg=meta.beam_altitude_deg[:16],
+                                       beam_azimuth_deg=meta.beam_azimuth_deg[:16], pixel_shift_by_row=meta.pixel_shift_by_row[:16])
+        write_meta(tmp_path / (target.stem + ".json"), meta)
     else:
         args = ["scan", str(src), "--frame", "99", "--out", str(tmp_path / "x.ply")]
     r = _cli(*args, cwd=tmp_path)
