@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.limrsf-installed
 DEB_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libglib2.0-0 \
 	gir1.2-aravis-0.8 gir1.2-glib-2.0 libgirepository-1.0-1 libcairo2 libcairo-gobject2 \
 	gcc libc6-dev pkg-config libgirepository1.0-dev libcairo2-dev \
-	mrcal
+	mrcal python3-mrcal
 
 .PHONY: demo test setup system-deps clean bench
 

@@ -21,37 +21,27 @@ from pathlib import Path
 import numpy as np
 
 from limrsf.boards import parse_board
-from limrsf.calib.extrinsics import BoardView, solve_board_views
-from limrsf.calib.lidar_board import find_board_in_frame
+from limrsf.calib.extrinsics import solve_board_views
+from limrsf.calib.extrinsics_session import pooled_board_view
 from limrsf.config import Config
 from limrsf.datasets.calib_capture import extrinsics_capture
 from limrsf.datasets.camera_sim import blackfly_s_model
 from limrsf.datasets.room import build_room
 from limrsf.datasets.sim_room import calibration_rig_pose, rig_extrinsic
-from limrsf.errors import LimrsfError
 from limrsf.transforms import rotation_angle_deg
 
 
 def views_of(cap, spec, rng, noise_px):
-    views = []
-    for truth, frames in zip(cap.views, cap.lidar_frames):
-        found = []
-        for f in frames:
-            try:
-                found.append(find_board_in_frame(f, cap.meta, spec))
-            except LimrsfError:
-                pass
-        if found:
-            uv = truth.corners_px + rng.normal(0, noise_px, truth.corners_px.shape)
-            views.append(BoardView(spec.corner_points(), np.arange(len(uv)), uv,
-                                   np.concatenate([b.points for b in found]), found[0].candidates()))
-    return views
+    views = [pooled_board_view(spec, np.arange(len(t.corners_px)), t.corners_px + rng.normal(0, noise_px, t.corners_px.shape),
+                               frames, cap.meta) for t, frames in zip(cap.views, cap.lidar_frames)]
+    return [v for v in views if v is not None]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--views", type=int, default=12)
+    ap.add_argument("--views", type=int, default=16)
+    ap.add_argument("--hold", type=int, default=5, help="LiDAR frames per board pose")
     args = ap.parse_args()
     cfg = Config()
     room = build_room(cfg.sim, small=True, seed=0)
@@ -62,7 +52,7 @@ def main() -> None:
     times = []
     for seed in range(args.seeds):
         cap = extrinsics_capture(room.scene, spec, cam, T, calibration_rig_pose(room, cfg), args.views, seed, cfg.lidar,
-                                 distance_m=(1.2, 3.0), frames_per_view=5)
+                                 distance_m=(1.2, 3.0), frames_per_view=args.hold)
         t0 = time.perf_counter()
         views = views_of(cap, spec, np.random.default_rng(1000 + seed), 0.3)
         res_joint = solve_board_views(cam, views, cfg.extrinsics)
@@ -71,7 +61,7 @@ def main() -> None:
         for name, r in (("baseline PnP on board corners", res_base), ("limrsf joint board planes", res_joint)):
             rows[name].append((rotation_angle_deg(r.T_camera_lidar, T), np.linalg.norm(r.T_camera_lidar[:3, 3] - T[:3, 3]),
                                r.sigma_rotation_deg, r.sigma_translation_m))
-    print(f"{args.seeds} seeds, {args.views} board poses each, 5 LiDAR frames per pose, 0.3 px corner noise, 1 cm range noise\n")
+    print(f"{args.seeds} seeds, {args.views} board poses each, {args.hold} LiDAR frames per pose, 0.3 px corner noise, 1 cm range noise\n")
     print("| method | rotation error deg (median / max) | translation error mm (median / max) | truth within 3 sigma |")
     print("|---|---:|---:|---:|")
     for name, vals in rows.items():

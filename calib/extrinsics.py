@@ -58,6 +58,7 @@ class ExtrinsicResult:
     plane_rms_m: float | None = None
     n_plane_points: int = 0
     T_initial: np.ndarray | None = None  # the PnP start, before the joint refinement
+    rejected_views: list[int] = field(default_factory=list)  # board views left out as disagreeing with the rest
 
     def report(self) -> dict:
         t = self.T_camera_lidar[:3, 3]
@@ -68,7 +69,7 @@ class ExtrinsicResult:
             "sigma_rotation_deg": self.sigma_rotation_deg, "sigma_translation_m": self.sigma_translation_m,
             "n_correspondences": self.n_correspondences, "n_inliers": self.n_inliers, "method": self.method,
             "per_view_rms_px": self.per_view_rms_px, "plane_rms_m": self.plane_rms_m,
-            "n_plane_points": self.n_plane_points,
+            "n_plane_points": self.n_plane_points, "rejected_views": self.rejected_views,
         }
 
 
@@ -303,20 +304,37 @@ def board_pose_in_camera(cam: CameraModel, corners_board: np.ndarray, ids: np.nd
     return make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())
 
 
-def _choose_orientations(T_cb: list[np.ndarray], views: list[BoardView]) -> list[np.ndarray]:
-    """Per view, the LiDAR rectangle pose (of its two half-turn candidates) that agrees with the other views."""
+def _rotation_between_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).as_rotvec())))
+
+
+def _consistent_views(T_cb: list[np.ndarray], views: list[BoardView], cfg: ExtrinsicsConfig) -> tuple[list[np.ndarray], list[int]]:
+    """Per view, the LiDAR rectangle pose (of its two half-turn candidates) that agrees with the other views,
+    and the indices of views that agree with none (a wrong plane found in the LiDAR frame, a misdetection).
+
+    Each view alone gives a rough T_camera_lidar; the reference is the candidate with the smallest median
+    disagreement with the rest, so a few bad views cannot pull it.
+    """
     cands = [[Tc @ invert(Tl) for Tl in v.lidar_candidates] for Tc, v in zip(T_cb, views)]
 
-    def spread(ref: np.ndarray) -> tuple[float, list[int]]:
-        picks, total = [], 0.0
-        for c in cands:
-            d = [np.linalg.norm(Rotation.from_matrix(ref[:3, :3].T @ x[:3, :3]).as_rotvec()) for x in c]
-            picks.append(int(np.argmin(d)))
-            total += min(d)
-        return total, picks
+    def dist(a: np.ndarray, b: np.ndarray) -> float:
+        # Rotation and translation in one number: degrees plus decimetres.
+        return _rotation_between_deg(a, b) + 10.0 * float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
-    best = min((spread(c0) for c0 in cands[0]), key=lambda sp: sp[0])
-    return [v.lidar_candidates[j] for v, j in zip(views, best[1])]
+    def score(ref: np.ndarray) -> tuple[float, list[int], list[float]]:
+        picks, best = [], []
+        for c in cands:
+            d = [dist(ref, x) for x in c]
+            picks.append(int(np.argmin(d)))
+            best.append(min(d))
+        return float(np.median(best)), picks, best
+
+    ref = min((x for c in cands for x in c), key=lambda r: score(r)[0])
+    _, picks, best = score(ref)
+    chosen = [cands[k][j] for k, j in enumerate(picks)]
+    outliers = [k for k, c in enumerate(chosen)
+                if _rotation_between_deg(ref, c) > cfg.view_outlier_deg or np.linalg.norm(ref[:3, 3] - c[:3, 3]) > cfg.view_outlier_m]
+    return [v.lidar_candidates[j] for v, j in zip(views, picks)], outliers
 
 
 def solve_board_views(
@@ -327,7 +345,13 @@ def solve_board_views(
     if len(views) < cfg.min_views:
         raise LimrsfError(f"need at least {cfg.min_views} board views seen by both sensors, got {len(views)}")
     T_cb = [board_pose_in_camera(cam, v.corners_board, v.ids, v.uv) for v in views]
-    T_lb = _choose_orientations(T_cb, views)
+    T_lb, outliers = _consistent_views(T_cb, views, cfg)
+    if outliers:
+        keep = [k for k in range(len(views)) if k not in outliers]
+        views, T_cb, T_lb = [views[k] for k in keep], [T_cb[k] for k in keep], [T_lb[k] for k in keep]
+        if len(views) < cfg.min_views:
+            raise LimrsfError(f"only {len(views)} board views agree with each other (need {cfg.min_views}); "
+                              "the LiDAR found something else than the board in the others")
     pairs = Pairs(
         np.concatenate([v.uv for v in views]),
         np.concatenate([apply(Tl, v.object_points) for Tl, v in zip(T_lb, views)]),
@@ -337,8 +361,11 @@ def solve_board_views(
     refine = cfg.plane_refinement if plane_refinement is None else plane_refinement
     if not refine:
         start.method = "pnp-board-corners"
-        return start
-    return _joint_refinement(cam, views, T_cb, start, cfg)
+        res = start
+    else:
+        res = _joint_refinement(cam, views, T_cb, start, cfg)
+    res.rejected_views = outliers
+    return res
 
 
 def plane_moments_points(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -395,7 +422,8 @@ def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsC
     cov = _covariance(J, s2)[:6, :6]
     _check_conditioning(cov, cfg)
     srot, st = _sigmas(cov)
-    per_view = [float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) for r, m in zip(px_res, corner_ok)]
+    per_view = [float(np.sqrt(np.mean(np.sum(r[m] ** 2, axis=1)))) if m.any() else float("nan")
+                for r, m in zip(px_res, corner_ok)]
     all_px = np.concatenate([np.sum(r[m] ** 2, axis=1) for r, m in zip(px_res, corner_ok)])
     all_pl = np.concatenate([r[m] ** 2 for r, m in zip(pl_res, point_ok)])
     return ExtrinsicResult(

@@ -43,6 +43,24 @@ def _frame_stamp(f: LidarFrame) -> int:
     return int(ts[0] + (ts[-1] - ts[0]) // 2) if len(ts) else 0
 
 
+def pooled_board_view(spec, ids: np.ndarray, uv: np.ndarray, frames: list[LidarFrame], meta) -> BoardView | None:
+    """One view: detected corners plus the board returns of every LiDAR frame in which the board is found.
+
+    None when no frame shows the board. The board held still over several frames gives several times the
+    returns, which is what pins the plane (and so the rotation) down.
+    """
+    found = []
+    for f in frames:
+        try:
+            found.append(find_board_in_frame(f, meta, spec))
+        except LimrsfError:
+            continue
+    if not found:
+        return None
+    return BoardView(spec.corner_points(), np.asarray(ids), np.asarray(uv, float),
+                     np.concatenate([b.points for b in found]), found[0].candidates())
+
+
 def session_board_views(session_dir: str | Path, cam: CameraModel, cfg: Config, show_progress: bool = False) -> SessionViews:
     """Board views (image corners + pooled LiDAR board returns) of every calibration capture in a session."""
     from limrsf.drivers.ouster import open_meta_for, read_frames
@@ -72,21 +90,15 @@ def session_board_views(session_dir: str | Path, cam: CameraModel, cfg: Config, 
                 continue
             mid = rec.device_stamp_ns + int(round(rec.exposure_us * 500))
             near = np.flatnonzero(np.abs(stamps - mid) <= HOLD_WINDOW_S * 1e9)
-            boards_found = []
-            for i in near:
-                try:
-                    boards_found.append(find_board_in_frame(frames[i], meta, spec))
-                    used_frames.add(int(i))
-                except LimrsfError:
-                    continue
             if not near.size:
                 out.skipped[name] = "no LiDAR frame within the hold window of this image"
                 continue
-            if not boards_found:
+            view = pooled_board_view(spec, det.ids, det.corners_px, [frames[i] for i in near], meta)
+            if view is None:
                 out.skipped[name] = "board not found in the LiDAR frames of this image"
                 continue
-            pts = np.concatenate([lb.points for lb in boards_found])
-            out.views.append(BoardView(spec.corner_points(), det.ids, det.corners_px, pts, boards_found[0].candidates()))
+            used_frames.update(int(i) for i in near)
+            out.views.append(view)
             out.used.append(name)
             if out.first is None:
                 out.first = (rec.path, [frames[i] for i in near])

@@ -81,6 +81,11 @@ def sample_board_poses(
     w, h = spec.outer_size_m
     centre = np.array([spec.pattern_size_m[0] / 2, spec.pattern_size_m[1] / 2, 0.0])
     probe = np.array([[x, y, 0.0] for x in np.linspace(-spec.margin, w - spec.margin, 5) for y in np.linspace(-spec.margin, h - spec.margin, 5)])
+    # No part of the board may lie beyond the field of view: a lens polynomial folds such points back into the
+    # image. The limit is the widest angle the image corners see.
+    img_corners = np.array([[0, 0], [cam.width - 1, 0], [0, cam.height - 1], [cam.width - 1, cam.height - 1]], float)
+    r_limit = float(np.max(np.linalg.norm(cam.undistort_points(img_corners), axis=1)))
+    dense = np.array([[x, y, 0.0] for x in np.linspace(-spec.margin, w - spec.margin, 15) for y in np.linspace(-spec.margin, h - spec.margin, 15)])
     poses: list[np.ndarray] = []
     for _ in range(max_tries):
         if len(poses) == n:
@@ -95,6 +100,9 @@ def sample_board_poses(
             continue
         # Facing the camera: the printed face (-z of the board) points towards it.
         if np.dot(T[:3, 2], T[:3, 3]) <= 0:
+            continue
+        pc = apply(T, dense)
+        if np.any(pc[:, 2] <= 0) or np.max(np.linalg.norm(pc[:, :2] / pc[:, 2:3], axis=1)) > r_limit:
             continue
         if rc is None:
             poses.append(T)

@@ -123,6 +123,56 @@ def cmd_record(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_calib_board(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.boards import parse_board
+    from limrsf.calib.targets import write_board_png
+
+    spec = parse_board(args.board)
+    info = write_board_png(args.out, spec, args.dpi)
+    w, h = info["print_mm"]
+    what = (f"{spec.cols}x{spec.rows} inner corners" if spec.kind == "chessboard"
+            else f"{spec.cols}x{spec.rows} squares, markers {info['marker_mm_printed']:.2f} mm, {spec.dictionary}")
+    print(f"{args.out}: {spec.kind} {what}; {info['image_px'][0]}x{info['image_px'][1]} px at {args.dpi:g} dpi "
+          f"= {w:.1f} x {h:.1f} mm")
+    print(f"  squares print at {info['square_mm_printed']:.3f} mm ({info['square_px']} px; spec {info['square_mm_spec']:g} mm). "
+          f"Print at 100% (no fit-to-page), measure a row of squares and put the measured size in --board.")
+    return 0
+
+
+def cmd_calib_intrinsics(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.boards import parse_board
+    from limrsf.calib.intrinsics import calibrate_images, write_outputs
+
+    spec = parse_board(args.board)
+    lens = "fisheye" if args.fisheye else args.lens_model
+    res = calibrate_images(args.images, spec, args.backend, lens, cfg.calib, show_progress=not args.quiet,
+                           legacy_pattern=True if args.legacy_pattern else None)
+    overrides = {k: v for k, v in (("opencv_yaml", args.opencv_yaml), ("cameramodel", args.cameramodel)) if v}
+    written = write_outputs(res, args.out, args.json, cfg.calib, overrides)
+    for line in res.summary_lines():
+        print(line)
+    print("  wrote " + ", ".join(written.values()))
+    return 0
+
+
+def cmd_calib_extrinsics(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.calib.extrinsics_session import run_extrinsics
+
+    rep = run_extrinsics(args.camera, args.out, cfg, pairs_csv=args.correspondences, session=args.session,
+                         show_progress=not args.quiet)
+    t = rep["translation_m"]
+    print(f"{args.out}: T_camera_lidar from {rep['n_correspondences']} correspondences ({rep['method']}), "
+          f"rms {rep['rms_px']:.3f} px")
+    print(f"  translation {t[0]:+.4f} {t[1]:+.4f} {t[2]:+.4f} m, 1-sigma {rep['sigma_rotation_deg']:.4f} deg / "
+          f"{1000 * rep['sigma_translation_m']:.2f} mm")
+    if "views_used" in rep:
+        print(f"  board views used {rep['views_used']}, skipped {len(rep['views_skipped'])}"
+              + (f"; overlay {rep['overlay']}" if "overlay" in rep else ""))
+    print("  " + rep["tf2_static_transform_publisher"])
+    write_json(args.json, rep)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from limrsf.demo import run_demo
 
@@ -214,17 +264,28 @@ def build_parser() -> _Parser:
     calib = add("calib", "Camera intrinsics and LiDAR-camera extrinsics.", None)
     csub = calib.add_subparsers(dest="calib_command", metavar="STEP", parser_class=_Parser)
     csub.required = True
-    sp = add("board", "Render a printable calibration target.", _not_implemented("calib board"), csub)
+    sp = add("board", "Render a printable calibration target.", cmd_calib_board, csub)
     sp.add_argument("--board", required=True, metavar="SPEC", help="e.g. charuco:11x8:0.06:0.045:DICT_5X5_100")
     sp.add_argument("--out", required=True, metavar="board.png")
-    sp.add_argument("--dpi", type=float, default=300.0)
-    sp = add("intrinsics", "Calibrate camera intrinsics from board images.", _not_implemented("calib intrinsics"), csub)
+    sp.add_argument("--dpi", type=float, default=300.0,
+                    help="printer dots per inch (default 300); the PNG carries it, the summary says the printed square size")
+    sp = add("intrinsics", "Calibrate camera intrinsics from board images.", cmd_calib_intrinsics, csub)
     sp.add_argument("images", nargs="+", type=_existing("file"), metavar="IMAGES")
     sp.add_argument("--board", required=True, metavar="SPEC")
     sp.add_argument("--backend", choices=("opencv", "mrcal"), default="opencv")
-    sp.add_argument("--out", required=True, metavar="camera.yaml")
+    sp.add_argument("--out", required=True, metavar="camera.yaml",
+                    help="ROS camera_info YAML; CAMERA.opencv.yaml, CAMERA.cameramodel, CAMERA_residuals.png and "
+                         "CAMERA_coverage.png are written beside it")
     sp.add_argument("--json", metavar="PATH")
-    sp = add("extrinsics", "Estimate T_camera_lidar by PnP (picked pairs or board views).", _not_implemented("calib extrinsics"), csub)
+    sp.add_argument("--lens-model", metavar="MODEL",
+                    help="plumb_bob (opencv default), rational_polynomial (mrcal default: LENSMODEL_OPENCV8), fisheye "
+                         "(opencv only), splined (mrcal only) or an mrcal LENSMODEL_... name")
+    sp.add_argument("--fisheye", action="store_true", help="same as --lens-model fisheye (cv2.fisheye, equidistant)")
+    sp.add_argument("--legacy-pattern", action="store_true",
+                    help="ChArUco board printed with OpenCV < 4.6 (old layout of boards with an even row count)")
+    sp.add_argument("--opencv-yaml", metavar="PATH", help="where to write the OpenCV FileStorage YAML")
+    sp.add_argument("--cameramodel", metavar="PATH", help="where to write the mrcal .cameramodel")
+    sp = add("extrinsics", "Estimate T_camera_lidar by PnP (picked pairs or board views).", cmd_calib_extrinsics, csub)
     sp.add_argument("--camera", required=True, type=_existing("file"), metavar="camera.yaml")
     src = sp.add_mutually_exclusive_group(required=True)
     src.add_argument("--correspondences", type=_existing("file"), metavar="pairs.csv")

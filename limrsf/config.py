@@ -89,6 +89,8 @@ class ExtrinsicsConfig:
     min_sigma_m: float = 0.002  # floor of the estimated LiDAR range noise
     plane_refinement: bool = True  # refine jointly with point-to-plane residuals of the board returns
     min_views: int = 3
+    view_outlier_deg: float = 3.0  # a board view whose own rough extrinsic is further off the consensus is dropped
+    view_outlier_m: float = 0.10
     min_spread_ratio: float = 0.02  # second / first singular value of the 3D points: below this, collinear
     min_image_spread_px: float = 10.0
     max_sigma_rotation_deg: float = 2.0  # a worse 1-sigma rotation means ill-conditioned data
@@ -160,6 +162,39 @@ class CalibConfig:
 
 
 @dataclass(frozen=True)
+class FusionConfig:
+    """Stage 1 (Sec. 3.1): colourise LiDAR frames from the camera and accumulate them into a voxel map with poses."""
+
+    voxel_size_m: float = 0.05  # map resolution: one point per voxel and surface side
+    separate_sides: bool = True  # the two faces of a thin wall (opposite normals) keep separate points
+    min_range_m: float = 0.5  # LiDAR returns nearer than this (the operator holding the rig) are dropped
+    max_range_m: float = 35.0
+    min_depth_m: float = 0.1  # points nearer the camera than this along its axis are not projected
+    image_border_px: float = 1.0  # points projecting this close to the image edge are not coloured
+    zbuffer_cell_px: int = 4  # z-buffer resolution: cells of this many pixels square
+    footprint_beams: float = 1.6  # z-buffer splat height in beam spacings (half of it above and below a point)
+    footprint_columns: float = 2.0  # splat width in column spacings (an edge lies up to one column past a return)
+    beam_spacing_deg: float = 0.0  # LiDAR beam spacing for the footprint; 0: from the metadata or the cloud's rows
+    column_spacing_deg: float = 0.0  # LiDAR column spacing; 0: 360 / columns
+    depth_tolerance_m: float = 0.05  # a point is visible if its depth <= nearest depth in its cell * (1 + ratio) + this
+    depth_tolerance_ratio: float = 0.03
+    fusion_method: str = "inverse_variance"  # inverse_variance, best_view or mean
+    reference_range_m: float = 1.0  # range at which one head-on view has weight 1 (inverse-variance and best view)
+    max_incidence_deg: float = 80.0  # views more grazing than this (camera ray to surface normal) are not used
+    max_time_gap_ms: float = 50.0  # camera mid-exposure to LiDAR frame reference time, for pairing them
+    camera_offset_ms: float = 0.0  # known constant camera clock offset, added to camera stamps before pairing
+    kitti_pose_time: str = "end"  # KITTI pose files (no stamps): pose of each LiDAR frame's start, middle or end
+    uncolored_gray: int = 128  # grey level written for voxels no camera frame coloured (view_count 0)
+    merge_rows: int = 1_000_000  # pending observations merged into the voxel map in batches of this size
+    kiss_voxel_size_m: float = 0.0  # kiss-icp voxel; 0: kiss-icp's own default (max range / 100)
+    kiss_max_range_m: float = 35.0
+    kiss_min_range_m: float = 0.5
+    kiss_deskew: bool = True
+    kiss_max_points_per_voxel: int = 20
+    kiss_threads: int = 0  # 0: all cores
+
+
+@dataclass(frozen=True)
 class Config:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -169,6 +204,7 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     serve: ServeConfig = field(default_factory=ServeConfig)
     calib: CalibConfig = field(default_factory=CalibConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
 
 
 def _coerce(value: Any, tp: Any, where: str) -> Any:

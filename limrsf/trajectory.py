@@ -116,3 +116,68 @@ def read_tum(path: str | Path) -> Trajectory:
     if np.any(np.diff(stamps_arr) <= 0):
         raise LimrsfError("repeated timestamps in trajectory file", p)
     return Trajectory(stamps_arr, from_quaternion(v[order, :3], v[order, 3:]))
+
+
+def write_kitti(path: str | Path, traj: Trajectory) -> None:
+    """KITTI odometry poses: the top 3 rows of each 4x4 `T_map_lidar`, row-major, 12 numbers a line, no stamps."""
+    rows = traj.poses[:, :3, :].reshape(len(traj), 12)
+    write_text(path, "".join(" ".join(f"{v:.9e}" for v in r) + "\n" for r in rows))
+
+
+def read_kitti_poses(path: str | Path) -> np.ndarray:
+    """(N, 4, 4) poses of a KITTI pose file (12 numbers a line); malformed lines raise LimrsfError."""
+    p = Path(path)
+    if not p.is_file():
+        raise LimrsfError("no such pose file", p)
+    rows = []
+    for n, line in enumerate(p.read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 12:
+            raise LimrsfError(f"line {n}: expected 12 values (a 3x4 pose, row-major), got {len(parts)}", p)
+        try:
+            rows.append([float(v) for v in parts])
+        except ValueError:
+            raise LimrsfError(f"line {n}: not a number", p) from None
+    if not rows:
+        raise LimrsfError("no poses in pose file", p)
+    T = np.zeros((len(rows), 4, 4))
+    T[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)
+    T[:, 3, 3] = 1.0
+    R = T[:, :3, :3]
+    if not np.allclose(np.einsum("nij,nkj->nik", R, R), np.eye(3), atol=1e-4):
+        raise LimrsfError("a pose's rotation is not orthonormal", p)
+    return T
+
+
+def read_kitti(path: str | Path, stamps_ns: np.ndarray) -> Trajectory:
+    """A KITTI pose file with the stamps of its poses (KITTI files carry none: one pose per LiDAR frame, in order).
+
+    Extra poses beyond the stamps given are left out (fewer poses than stamps: the first ones are used).
+    """
+    T = read_kitti_poses(path)
+    s = np.asarray(stamps_ns, dtype=np.int64)
+    n = min(len(T), len(s))
+    if n == 0:
+        raise LimrsfError("no LiDAR frame to give the KITTI poses stamps", path)
+    return Trajectory(s[:n], T[:n])
+
+
+def pose_file_kind(path: str | Path) -> str:
+    """'tum' (8 numbers a line) or 'kitti' (12), from the first data line; LimrsfError otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise LimrsfError("no such pose file", p)
+    with open(p, encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            parts = line.split()
+            if not parts or parts[0].startswith("#"):
+                continue
+            if len(parts) == 8:
+                return "tum"
+            if len(parts) == 12:
+                return "kitti"
+            raise LimrsfError(f"not a TUM (8 values a line) or KITTI (12 values a line) pose file: {len(parts)} values", p)
+    raise LimrsfError("no poses in pose file", p)

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from limrsf.boards import parse_board
-from limrsf.calib.extrinsics import BoardView, Pairs, read_pairs, solve_board_views, solve_pairs, write_pairs
-from limrsf.calib.lidar_board import find_board_in_frame
+from limrsf.calib.extrinsics import Pairs, read_pairs, solve_board_views, solve_pairs, write_pairs
+from limrsf.calib.extrinsics_session import pooled_board_view
 from limrsf.config import Config
 from limrsf.datasets.camera_sim import blackfly_s_model
 from limrsf.errors import LimrsfError
@@ -22,7 +22,7 @@ from limrsf.transforms import apply, invert, rotation_angle_deg
 
 EXTRINSIC_BOARD = "chessboard:11x8:0.1"  # a 1.4 x 1.1 m board, the size LiDAR-camera calibration wants
 N_SEEDS = 20
-N_VIEWS = 12
+N_VIEWS = 16
 HOLD_FRAMES = 5
 CORNER_NOISE_PX = 0.3
 
@@ -41,19 +41,9 @@ def _one_seed(seed: int) -> tuple[float, float, float, float, int]:
     cap = extrinsics_capture(room.scene, spec, cam, T_true, calibration_rig_pose(room, cfg), N_VIEWS, seed, cfg.lidar,
                              distance_m=(1.2, 3.0), frames_per_view=HOLD_FRAMES)
     rng = np.random.default_rng(1000 + seed)
-    views = []
-    for truth, frames in zip(cap.views, cap.lidar_frames):
-        found = []
-        for f in frames:
-            try:
-                found.append(find_board_in_frame(f, cap.meta, spec))
-            except LimrsfError:
-                pass
-        if not found:
-            continue
-        uv = truth.corners_px + rng.normal(0.0, CORNER_NOISE_PX, truth.corners_px.shape)
-        views.append(BoardView(spec.corner_points(), np.arange(len(uv)), uv,
-                               np.concatenate([b.points for b in found]), found[0].candidates()))
+    views = [pooled_board_view(spec, np.arange(len(t.corners_px)), t.corners_px + rng.normal(0.0, CORNER_NOISE_PX, t.corners_px.shape),
+                               frames, cap.meta) for t, frames in zip(cap.views, cap.lidar_frames)]
+    views = [v for v in views if v is not None]
     r = solve_board_views(cam, views, cfg.extrinsics)
     return (rotation_angle_deg(r.T_camera_lidar, T_true), r.sigma_rotation_deg,
             float(np.linalg.norm(r.T_camera_lidar[:3, 3] - T_true[:3, 3])), r.sigma_translation_m, len(views))
