@@ -73,6 +73,7 @@ def simulate_frames(
             t_hit = hit["t_hit"].numpy().astype(np.float64).reshape(H, W)
             hit_face = hit["primitive_ids"].numpy().astype(np.int64).reshape(H, W)
             hit_ok = np.isfinite(t_hit)
+            hit_face = np.where(hit_ok, hit_face, -1)  # a miss carries Open3D's invalid id (2**32 - 1)
             true_range = np.where(hit_ok, t_hit + n_m, 0.0)
             fs = np.maximum(hit_face, 0)
             cos_inc = np.abs(np.einsum("hwi,hwi->hw", normals[fs], d_map))

@@ -173,6 +173,16 @@ def cmd_calib_extrinsics(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_colorize(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.fusion.pipeline import colorize_session
+
+    res, _ = colorize_session(args.session, args.camera, args.extrinsics, poses=args.poses, odometry=args.odometry,
+                              out=args.out, cfg=cfg, show_progress=not args.quiet)
+    for line in res.summary_lines():
+        print(line)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from limrsf.demo import run_demo
 
@@ -293,7 +303,7 @@ def build_parser() -> _Parser:
     sp.add_argument("--out", required=True, metavar="extrinsics.yaml")
     sp.add_argument("--json", metavar="PATH")
 
-    sp = add("colorize", "Colourise and accumulate a session into a map (binary PLY).", _not_implemented("colorize"))
+    sp = add("colorize", "Colourise and accumulate a session into a map (binary PLY).", cmd_colorize)
     sp.add_argument("session", type=_existing("path"), metavar="SESSION", help="session folder or ROS bag")
     sp.add_argument("--camera", required=True, type=_existing("file"), metavar="camera.yaml")
     sp.add_argument("--extrinsics", required=True, type=_existing("file"), metavar="extrinsics.yaml")

@@ -190,6 +190,7 @@ class FusionConfig:
     kiss_max_range_m: float = 35.0
     kiss_min_range_m: float = 0.5
     kiss_deskew: bool = True
+    kiss_refine_passes: int = 2  # extra kiss-icp passes over frames deskewed with the previous pass's trajectory
     kiss_max_points_per_voxel: int = 20
     kiss_threads: int = 0  # 0: all cores
 

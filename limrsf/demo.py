@@ -20,7 +20,7 @@ def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_pr
     from limrsf.session import open_session
 
     out = Path(out)
-    steps = 2
+    steps = 3
     summary: dict[str, str] = {}
 
     def step(k: int, text: str) -> None:
@@ -48,6 +48,24 @@ def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_pr
     summary["drivers"] = (
         f"{info['frames']} frames of {info['sensor']} {info['lidar_mode']}, scan_000.ply {n_points} points, "
         f"{rep['paired']} LiDAR frames paired with a camera frame (|offset| <= {rep.get('offset_abs_max_ms', 0):.1f} ms) "
+        f"({time.monotonic() - t:.1f} s)"
+    )
+
+    t = time.monotonic()
+    step(3, f"fusion: colourise the session with its true poses and calibration -> {out / 'colored.ply'}")
+    from dataclasses import replace
+
+    from limrsf.fusion.pipeline import colorize_session
+
+    # The simulated camera runs at 1 Hz (the real one at 30): pair each LiDAR frame with the nearest image.
+    rate = cfg.sim.small_camera_rate_hz if quick else cfg.sim.camera_rate_hz
+    fcfg = replace(cfg, fusion=replace(cfg.fusion, max_time_gap_ms=max(cfg.fusion.max_time_gap_ms, 500.0 / rate)))
+    gt = session.ground_truth
+    col, _ = colorize_session(session.root, gt["camera"], gt["extrinsics"], poses=gt["trajectory"],
+                              out=out / "colored.ply", cfg=fcfg, show_progress=show_progress)
+    summary["fusion"] = (
+        f"colored.ply {col.points} points, {100 * col.colored_points / max(col.points, 1):.0f}% coloured by "
+        f"{col.camera_frames_used} images, {col.counts.occluded_points} occluded returns left uncoloured "
         f"({time.monotonic() - t:.1f} s)"
     )
     summary["outputs"] = str(out)

@@ -55,7 +55,7 @@ class Trajectory:
             out[:] = self.poses[0]
             return out
         # Only the key poses bracketing the queries take part: queries are often a short window of a long walk.
-        lo = max(int(np.searchsorted(self.stamps_ns, s.min(), side="right")) - 1, 0)
+        lo = min(max(int(np.searchsorted(self.stamps_ns, s.min(), side="right")) - 1, 0), len(self) - 2)
         hi = min(int(np.searchsorted(self.stamps_ns, s.max(), side="left")) + 1, len(self))
         hi = max(hi, lo + 2)
         keys = self.stamps_ns[lo:hi]

@@ -1,0 +1,107 @@
+"""LiDAR odometry by KISS-ICP (1.x) when no trajectory is given: a Trajectory of `T_odom_lidar` poses.
+
+KISS-ICP deskews each frame itself from per-point timestamps (it normalises them to [0, 1] within the frame and
+compensates to the frame's last point, with the constant-velocity motion of the previous frame), registers it
+to its local map and returns the pose at that last point. So pose k is stamped with frame k's latest return,
+and the map frame is the LiDAR's at the end of the first frame. Interpolating these poses per column then
+deskews every frame for colourising exactly as with a trajectory file.
+
+KISS-ICP's constant-velocity deskew lags a handheld rig's accelerations (panning starts and stops): on the
+synthetic walk, perfectly deskewed input halves its trajectory error. So `kiss_refine_passes` further passes
+deskew every frame with the previous pass's trajectory (interpolated between the poses at the frame's two ends,
+no constant-velocity guess) and register again without kiss-icp's own deskew.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+from limrsf.config import FusionConfig
+from limrsf.errors import LimrsfError
+from limrsf.frames import LidarFrame
+from limrsf.fusion.deskew import deskew, pixel_stamps
+from limrsf.progress import Progress
+from limrsf.trajectory import Trajectory
+
+
+def kiss_config(cfg: FusionConfig):
+    """A kiss_icp KISSConfig from the fusion section (voxel size 0: kiss-icp's default, max range / 100)."""
+    from kiss_icp.config import KISSConfig
+
+    kc = KISSConfig()
+    kc.data.max_range = float(cfg.kiss_max_range_m)
+    kc.data.min_range = float(cfg.kiss_min_range_m)
+    kc.data.deskew = bool(cfg.kiss_deskew)
+    kc.mapping.voxel_size = float(cfg.kiss_voxel_size_m) if cfg.kiss_voxel_size_m > 0 else kc.data.max_range / 100.0
+    kc.mapping.max_points_per_voxel = int(cfg.kiss_max_points_per_voxel)
+    kc.registration.max_num_threads = int(cfg.kiss_threads)
+    return kc
+
+
+class Odometry:
+    """Frame-by-frame KISS-ICP: `step(frame)` returns (stamp_ns, T_odom_lidar) or None for an empty frame."""
+
+    def __init__(self, cfg: FusionConfig, deskew_with: Trajectory | None = None) -> None:
+        from kiss_icp.kiss_icp import KissICP
+
+        kc = kiss_config(cfg)
+        if deskew_with is not None:
+            kc.data.deskew = False
+        self.deskew_with = deskew_with
+        self.icp = KissICP(kc)
+        self.stamps: list[int] = []
+        self.poses: list[np.ndarray] = []
+        self.first_stamp: int | None = None
+
+    def step(self, frame: LidarFrame) -> tuple[int, np.ndarray] | None:
+        ret = frame.returns
+        if not ret.any():
+            return None
+        st = pixel_stamps(frame)[ret]
+        t0, t1 = int(st.min()), int(st.max())
+        if self.stamps and t1 <= self.stamps[-1]:
+            return None  # a repeated or out-of-order frame
+        if self.deskew_with is not None and self.deskew_with.covers(np.array([t0, t1])).all():
+            pts = deskew(frame, self.deskew_with, t1)[ret].astype(np.float64)
+            times = np.zeros(0)
+        else:
+            pts = frame.xyz[ret].astype(np.float64)
+            # Normalised per-point times; a frame with one stamp for all points cannot be deskewed (kiss-icp
+            # would divide by zero), so it gets none.
+            times = ((st - t0) / (t1 - t0)).astype(np.float64) if t1 > t0 else np.zeros(0)
+        self.icp.register_frame(pts, times)
+        pose = np.array(self.icp.last_pose, dtype=np.float64)
+        if self.first_stamp is None:
+            self.first_stamp = t0
+        self.stamps.append(t1)
+        self.poses.append(pose)
+        return t1, pose
+
+    def trajectory(self) -> Trajectory:
+        """The poses so far; the first frame's start gets the first pose (kiss-icp takes that frame as static)."""
+        if not self.poses:
+            raise LimrsfError("odometry: no LiDAR frame with returns")
+        stamps, poses = list(self.stamps), list(self.poses)
+        if self.first_stamp is not None and self.first_stamp < stamps[0]:
+            stamps.insert(0, self.first_stamp)
+            poses.insert(0, poses[0])
+        return Trajectory(np.asarray(stamps, np.int64), np.stack(poses))
+
+
+def odometry_trajectory(frames: Callable[[], Iterable[LidarFrame]], cfg: FusionConfig, total: int = 0,
+                        show_progress: bool = True) -> Trajectory:
+    """Run KISS-ICP over `frames()` (1 + cfg.kiss_refine_passes passes); the LiDAR's trajectory in the odometry frame."""
+    traj = None
+    for k in range(1 + max(int(cfg.kiss_refine_passes), 0)):
+        odo = Odometry(cfg, deskew_with=traj)
+        label = "odometry (kiss-icp)" if k == 0 else f"odometry refine {k}"
+        with Progress(label, total, show_progress) as prog:
+            for f in frames():
+                odo.step(f)
+                prog.update()
+        if len(odo.poses) < 2:
+            raise LimrsfError("odometry needs at least two LiDAR frames with returns")
+        traj = odo.trajectory()
+    return traj
