@@ -24,6 +24,7 @@ import numpy as np
 from limrsf.drivers import bag, ouster_geometry
 from limrsf.drivers.ouster_meta import os0_32_meta
 from limrsf.frames import LidarFrame
+from frame_timing import time_frames  # bench/ is on sys.path when run as a script
 
 REALTIME_1024x20 = 32 * 1024 * 20  # points/s of an OS0-32 in 1024x20
 TARGET_X = 10.0
@@ -45,15 +46,7 @@ def simulated_frames(n: int, seed: int = 0) -> Iterator[LidarFrame]:
 
 def time_reader(path: Path, repeat: int) -> tuple[float, int, int]:
     """(best seconds, frames, points) over `repeat` full passes of bag.lidar_frames."""
-    best, frames, points = float("inf"), 0, 0
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        frames = points = 0
-        for f in bag.lidar_frames(path):
-            frames += 1
-            points += f.range_mm.size
-        best = min(best, time.perf_counter() - t0)
-    return best, frames, points
+    return time_frames(lambda: bag.lidar_frames(path), repeat)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,7 @@ import numpy as np
 from limrsf.drivers import ouster, ouster_geometry
 from limrsf.drivers.ouster_meta import os0_32_meta
 from limrsf.frames import LidarFrame
+from frame_timing import time_frames  # bench/ is on sys.path when run as a script
 
 REALTIME_1024x20 = 32 * 1024 * 20  # points/s of an OS0-32 in 1024x20
 TARGET = 3.3e6
@@ -46,15 +47,7 @@ def simulated_frames(meta, n: int, seed: int = 0):
 
 def time_reader(pcap: Path, meta_json: Path, backend: str, repeat: int) -> tuple[float, int, int]:
     """(best seconds, frames, points) over `repeat` full passes."""
-    best, frames, points = float("inf"), 0, 0
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        frames = points = 0
-        for f in ouster.read_frames(pcap, meta_json, backend=backend):
-            frames += 1
-            points += f.range_mm.size
-        best = min(best, time.perf_counter() - t0)
-    return best, frames, points
+    return time_frames(lambda: ouster.read_frames(pcap, meta_json, backend=backend), repeat)
 
 
 def main(argv: list[str] | None = None) -> int:
