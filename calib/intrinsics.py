@@ -188,6 +188,23 @@ def rms(residuals: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(r * r, axis=1)))) if len(r) else float("nan")
 
 
+def view_fits(detections, residuals: dict, inliers: dict, used: dict, reasons: dict) -> list[ViewFit]:
+    """The per-view report of a fit (both backends): residuals, inliers and RMS of the views that were fitted,
+    the reason for the rest. The dicts are keyed by view index; views missing from them were not evaluated."""
+    out: list[ViewFit] = []
+    for k, d in enumerate(detections):
+        if not d.usable:
+            out.append(ViewFit(d.name, d.status, False, d.reason or "board not found", d.ids, d.corners_px,
+                               np.full((d.n_corners, 2), np.nan), np.zeros(d.n_corners, bool)))
+            continue
+        r = residuals.get(k, np.full((d.n_corners, 2), np.nan))
+        inl = inliers.get(k, np.zeros(d.n_corners, bool)).copy()
+        u = bool(used.get(k, False))
+        vrms = rms(r[inl]) if u and inl.any() else float("nan")
+        out.append(ViewFit(d.name, d.status, u, d.reason if u else reasons.get(k, ""), d.ids, d.corners_px, r, inl, vrms))
+    return out
+
+
 def classify(residuals: list[np.ndarray], used: list[bool], cfg: CalibConfig) -> tuple[list[np.ndarray], list[bool], list[str], float]:
     """Corner inliers and views to use, from the residuals of a fit (`used`: views that were in it).
 

@@ -45,7 +45,7 @@ from limrsf.progress import Progress
 
 from limrsf.calib.cameramodel import MRCAL_OPENCV_SIZES, ROS_TO_MRCAL, parse_cameramodel
 from limrsf.calib.intrinsics import (
-    DISTORTION_NAMES, IntrinsicsResult, ViewFit, check_detections, classify, coverage_map, rms,
+    DISTORTION_NAMES, IntrinsicsResult, check_detections, classify, coverage_map, rms, view_fits,
 )
 from limrsf.calib.targets import Detection
 
@@ -312,18 +312,7 @@ def calibrate_mrcal(detections: Sequence[Detection], spec: BoardSpec, lens_model
         # else: the camera.yaml parameters are a fit to mrcal's model, not mrcal's parameters: no std devs
     elif an.get("intrinsics_std_error"):
         extra["intrinsics_std_error"] = an["intrinsics_std_error"]
-    views_out: list[ViewFit] = []
-    for k, d in enumerate(detections):
-        if not d.usable:
-            views_out.append(ViewFit(d.name, d.status, False, d.reason or "board not found", d.ids, d.corners_px,
-                                     np.full((d.n_corners, 2), np.nan), np.zeros(d.n_corners, bool)))
-            continue
-        r = res.get(k, np.full((d.n_corners, 2), np.nan))
-        i = inl.get(k, np.zeros(d.n_corners, bool))
-        u = used[k]
-        vr = rms(r[i]) if u and i.any() else float("nan")
-        views_out.append(ViewFit(d.name, d.status, u, reasons[k] if not used[k] else d.reason, d.ids, d.corners_px,
-                                 r, i, vr))
+    views_out = view_fits(detections, res, inl, used, reasons)
     all_in = [views_out[k].residuals_px[views_out[k].inliers] for k in final_views if views_out[k].used]
     all_in = np.concatenate(all_in) if all_in else np.zeros((0, 2))
     n_out = sum(int((~v.inliers).sum()) for v in views_out if v.used)

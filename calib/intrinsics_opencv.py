@@ -28,7 +28,7 @@ from limrsf.errors import LimrsfError
 from limrsf.progress import Progress
 
 from limrsf.calib.intrinsics import (
-    DISTORTION_NAMES, IntrinsicsResult, ViewFit, check_detections, classify, coverage_map, rms,
+    DISTORTION_NAMES, IntrinsicsResult, check_detections, classify, coverage_map, rms, view_fits,
 )
 from limrsf.calib.targets import Detection
 
@@ -167,16 +167,7 @@ def calibrate_opencv(detections: Sequence[Detection], spec: BoardSpec, lens_mode
     # The final fit used exactly (inl, used); its residuals and classification decide the reported flags.
     cam = CameraModel(size[0], size[1], float(fit.K[0, 0]), float(fit.K[1, 1]), float(fit.K[0, 2]), float(fit.K[1, 2]),
                       model, tuple(float(v) for v in fit.D))
-    views: list[ViewFit] = []
-    for k, d in enumerate(detections):
-        if not d.usable:
-            views.append(ViewFit(d.name, d.status, False, d.reason or "board not found", d.ids, d.corners_px,
-                                 np.full((d.n_corners, 2), np.nan), np.zeros(d.n_corners, bool)))
-            continue
-        r = res[k]
-        vrms = rms(r[inl[k]]) if used[k] and inl[k].any() else float("nan")
-        note = reasons[k] if not used[k] else d.reason
-        views.append(ViewFit(d.name, d.status, used[k], note, d.ids, d.corners_px, r, inl[k].copy(), vrms))
+    views = view_fits(detections, res, inl, used, reasons)
     idx = [k for k in cand if used[k]]
     std_vals = fit.std
     if std_vals is None:
