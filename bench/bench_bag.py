@@ -16,32 +16,15 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
 
-from limrsf.drivers import bag, ouster_geometry
+from limrsf.drivers import bag
 from limrsf.drivers.ouster_meta import os0_32_meta
-from limrsf.frames import LidarFrame
-from frame_timing import time_frames  # bench/ is on sys.path when run as a script
+from frame_timing import simulated_frames, time_frames  # bench/ is on sys.path when run as a script
 
 REALTIME_1024x20 = 32 * 1024 * 20  # points/s of an OS0-32 in 1024x20
 TARGET_X = 10.0
-
-
-def simulated_frames(n: int, seed: int = 0) -> Iterator[LidarFrame]:
-    """n OS0-32 1024x20 frames: random ranges (10 % no return), reflectivity, signal, near-IR."""
-    meta = os0_32_meta(1024, 20)
-    rng = np.random.default_rng(seed)
-    h, w = meta.shape
-    dt = 1e9 / meta.rate_hz / w
-    for i in range(n):
-        r = rng.integers(300, 120_000, (h, w), dtype=np.uint32)
-        r[rng.random((h, w)) < 0.1] = 0
-        ts = (10**18 + (i * w + np.arange(w)) * dt).astype(np.int64)
-        u16 = lambda hi: rng.integers(0, hi, (h, w)).astype(np.uint16)  # noqa: E731
-        yield LidarFrame(i, ts, r, u16(256), u16(4000), u16(4000), np.ones(w, bool), ouster_geometry.xyz(meta, r), {})
 
 
 def time_reader(path: Path, repeat: int) -> tuple[float, int, int]:
@@ -62,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         for fmt, name in (("ros1", "sim.bag"), ("ros2", "sim_ros2")):
             p = Path(tmp) / name
             t0 = time.perf_counter()
-            bag.write_bag(p, simulated_frames(args.frames), fmt=fmt)
+            bag.write_bag(p, simulated_frames(os0_32_meta(1024, 20), args.frames), fmt=fmt)
             t_write = time.perf_counter() - t0
             size = p.stat().st_size if p.is_file() else sum(f.stat().st_size for f in p.iterdir())
             t0 = time.perf_counter()

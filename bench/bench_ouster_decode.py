@@ -17,32 +17,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
-from limrsf.drivers import ouster, ouster_geometry
+from limrsf.drivers import ouster
 from limrsf.drivers.ouster_meta import os0_32_meta
-from limrsf.frames import LidarFrame
-from frame_timing import time_frames  # bench/ is on sys.path when run as a script
+from frame_timing import simulated_frames, time_frames  # bench/ is on sys.path when run as a script
 
 REALTIME_1024x20 = 32 * 1024 * 20  # points/s of an OS0-32 in 1024x20
 TARGET = 3.3e6
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ouster-real" / "OS-0-32-U1_v2.2.0_1024x10.pcap"
-
-
-def simulated_frames(meta, n: int, seed: int = 0):
-    """n staggered frames with random ranges (10 % no return) and a few invalid columns."""
-    rng = np.random.default_rng(seed)
-    h, w = meta.shape
-    dt = 1e9 / meta.rate_hz / w
-    for i in range(n):
-        r = rng.integers(300, 120_000, (h, w), dtype=np.uint32)
-        r[rng.random((h, w)) < 0.1] = 0
-        valid = np.ones(w, bool)
-        valid[rng.choice(w, 8, replace=False)] = False
-        r[:, ~valid] = 0
-        ts = (10**12 + (i * w + np.arange(w)) * dt).astype(np.int64)
-        u16 = lambda hi: rng.integers(0, hi, (h, w)).astype(np.uint16)  # noqa: E731
-        yield LidarFrame(i, ts, r, u16(256), u16(4000), u16(4000), valid, ouster_geometry.xyz(meta, r), {})
 
 
 def time_reader(pcap: Path, meta_json: Path, backend: str, repeat: int) -> tuple[float, int, int]:
@@ -63,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         meta = os0_32_meta(1024, 20, args.profile)
         pcap, js = Path(tmp) / "sim.pcap", Path(tmp) / "sim.json"
         t0 = time.perf_counter()
-        n_pk = ouster.write_frames(pcap, js, simulated_frames(meta, args.frames), meta)
+        n_pk = ouster.write_frames(pcap, js, simulated_frames(meta, args.frames, invalid_columns=8), meta)
         t_write = time.perf_counter() - t0
         print(f"wrote {args.frames} frames, {n_pk} packets ({pcap.stat().st_size / 1e6:.1f} MB) in {t_write:.2f} s "
               f"({args.frames * meta.columns * meta.pixels_per_column / t_write / 1e6:.2f} M points/s encoded)")
