@@ -177,8 +177,7 @@ def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_
                       lidar_frames_used=sv.lidar_frames_used)
         if sv.first is not None:
             image_path, lframes = sv.first
-            pts = np.concatenate([f.points() for f in lframes[:1]])
-            ov = overlay_image(read_image(image_path), pts, res.T_camera_lidar, cam)
+            ov = overlay_image(read_image(image_path), lframes[0].points(), res.T_camera_lidar, cam)
             ov_path = out.with_name(out.stem + "_overlay.png")
             ok, buf = cv2.imencode(".png", cv2.cvtColor(ov, cv2.COLOR_RGB2BGR))
             with atomic_path(ov_path) as tmp:

@@ -86,8 +86,6 @@ def cmd_scan(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_record(args: argparse.Namespace, cfg: Config) -> int:
-    import sys as _sys
-
     from limrsf.drivers.camera_source import CameraSettings, open_camera
     from limrsf.drivers.ouster_live import LiveSettings, OusterLive
     from limrsf.drivers.ouster_meta import load_meta
@@ -100,23 +98,23 @@ def cmd_record(args: argparse.Namespace, cfg: Config) -> int:
     meta = load_meta(args.lidar_meta) if args.lidar_meta else None
     cam_settings = CameraSettings(pixel_format=args.pixel_format, exposure_us=args.exposure_us, gain_db=args.gain_db,
                                   frame_rate_hz=args.fps, trigger=args.trigger, ptp=args.ptp)
-    tty = _sys.stderr.isatty()
+    tty = sys.stderr.isatty()
     last = [0.0]
 
     def status(st) -> None:
         if args.quiet:
             return
         if tty:
-            _sys.stderr.write("\r" + st.line())
+            sys.stderr.write("\r" + st.line())
         elif st.elapsed_s - last[0] >= 2.0:
             last[0] = st.elapsed_s
-            _sys.stderr.write(st.line() + "\n")
-        _sys.stderr.flush()
+            sys.stderr.write(st.line() + "\n")
+        sys.stderr.flush()
 
     with open_camera(args.camera, cam_settings) as camera, OusterLive(args.lidar, live_settings, meta=meta) as lidar:
         res = record_session(args.out, lidar, camera, duration_s=args.duration, on_status=status)
     if tty and not args.quiet:
-        _sys.stderr.write("\n")
+        sys.stderr.write("\n")
     st = res.status
     print(f"session {res.out}: {st.lidar_frames} LiDAR frames, {st.camera_frames} camera frames "
           f"({st.camera_dropped} dropped), {st.elapsed_s:.1f} s; stopped: {res.stop_reason}")
