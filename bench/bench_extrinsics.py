@@ -22,19 +22,13 @@ import numpy as np
 
 from limrsf.boards import parse_board
 from limrsf.calib.extrinsics import solve_board_views
-from limrsf.calib.extrinsics_session import pooled_board_view
+from limrsf.calib.extrinsics_session import board_views
 from limrsf.config import Config
 from limrsf.datasets.calib_capture import extrinsics_capture
 from limrsf.datasets.camera_sim import blackfly_s_model
 from limrsf.datasets.room import build_room
 from limrsf.datasets.sim_room import calibration_rig_pose, rig_extrinsic
 from limrsf.transforms import rotation_angle_deg
-
-
-def views_of(cap, spec, rng, noise_px):
-    views = [pooled_board_view(spec, np.arange(len(t.corners_px)), t.corners_px + rng.normal(0, noise_px, t.corners_px.shape),
-                               frames, cap.meta) for t, frames in zip(cap.views, cap.lidar_frames)]
-    return [v for v in views if v is not None]
 
 
 def main() -> None:
@@ -54,7 +48,7 @@ def main() -> None:
         cap = extrinsics_capture(room.scene, spec, cam, T, calibration_rig_pose(room, cfg), args.views, seed, cfg.lidar,
                                  distance_m=(1.2, 3.0), frames_per_view=args.hold)
         t0 = time.perf_counter()
-        views = views_of(cap, spec, np.random.default_rng(1000 + seed), 0.3)
+        views = board_views(cap.view_captures(0.3, np.random.default_rng(1000 + seed)), cam, cap.meta, cfg.extrinsics).views
         res_joint = solve_board_views(cam, views, cfg.extrinsics)
         times.append(time.perf_counter() - t0)
         res_base = solve_board_views(cam, views, cfg.extrinsics, plane_refinement=False)

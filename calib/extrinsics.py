@@ -8,7 +8,7 @@ Two sources of 2D-3D correspondences:
 The solve: RANSAC PnP (SQPnP, EPnP as fallback) for a start, then Levenberg-Marquardt over every view jointly with
 a robust loss. With board views the refinement goes further by default: each view's board pose in the camera is a
 free parameter tied to its image corners (reprojection residuals), and every LiDAR return on the board must lie
-on that plane (point-to-plane residuals). The plane is what a 32-beam LiDAR measures well; the rectangle's in-plane
+on that plane (residuals measured along each return's ray, where the range noise is). The plane is what a 32-beam LiDAR measures well; the rectangle's in-plane
 position is not, so the corners from the rectangle only start the solve. Residuals are weighted by their robust
 sigmas, so the covariance from the Jacobian is in physical units; it is reported as 1-sigma rotation (degrees,
 RMS over the three axes) and translation (metres).
@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
 from limrsf.camera import CameraModel
@@ -240,8 +240,10 @@ def solve_pairs(cam: CameraModel, pairs: Pairs, cfg: ExtrinsicsConfig = Extrinsi
                            int(inl.sum()), "pnp", _per_view(cam, T, pairs, inl), T_initial=T0)
 
 
-def _covariance(J: np.ndarray, s2: float) -> np.ndarray:
+def _covariance(J, s2: float) -> np.ndarray:
+    """s2 (J^T J)^-1 for a dense or sparse Jacobian J."""
     JtJ = J.T @ J
+    JtJ = JtJ.toarray() if hasattr(JtJ, "toarray") else np.asarray(JtJ)
     try:
         return s2 * np.linalg.inv(JtJ)
     except np.linalg.LinAlgError:
@@ -279,6 +281,7 @@ class BoardView:
     uv: np.ndarray  # (M, 2)
     lidar_points: np.ndarray  # (N, 3) returns on the board, LiDAR frame
     lidar_candidates: tuple[np.ndarray, np.ndarray]  # two T_lidar_board (half a turn apart)
+    n_frames: int = 1  # LiDAR frames whose board returns are pooled in lidar_points
 
     @property
     def object_points(self) -> np.ndarray:
@@ -344,14 +347,13 @@ def solve_board_views(
     """T_camera_lidar from board views: PnP on rectangle corners, then the joint refinement (see module doc)."""
     if len(views) < cfg.min_views:
         raise LimrsfError(f"need at least {cfg.min_views} board views seen by both sensors, got {len(views)}")
-    T_cb = [board_pose_in_camera(cam, v.corners_board, v.ids, v.uv) for v in views]
-    T_lb, outliers = _consistent_views(T_cb, views, cfg)
-    if outliers:
-        keep = [k for k in range(len(views)) if k not in outliers]
-        views, T_cb, T_lb = [views[k] for k in keep], [T_cb[k] for k in keep], [T_lb[k] for k in keep]
-        if len(views) < cfg.min_views:
-            raise LimrsfError(f"only {len(views)} board views agree with each other (need {cfg.min_views}); "
-                              "the LiDAR found something else than the board in the others")
+    all_views, all_T_cb = views, [board_pose_in_camera(cam, v.corners_board, v.ids, v.uv) for v in views]
+    T_lb, outliers = _consistent_views(all_T_cb, views, cfg)
+    keep = [k for k in range(len(views)) if k not in outliers]
+    views, T_cb, T_lb = [views[k] for k in keep], [all_T_cb[k] for k in keep], [T_lb[k] for k in keep]
+    if len(views) < cfg.min_views:
+        raise LimrsfError(f"only {len(views)} board views agree with each other (need {cfg.min_views}); "
+                          "the LiDAR found something else than the board in the others")
     pairs = Pairs(
         np.concatenate([v.uv for v in views]),
         np.concatenate([apply(Tl, v.object_points) for Tl, v in zip(T_lb, views)]),
@@ -361,32 +363,45 @@ def solve_board_views(
     refine = cfg.plane_refinement if plane_refinement is None else plane_refinement
     if not refine:
         start.method = "pnp-board-corners"
-        res = start
-    else:
-        res = _joint_refinement(cam, views, T_cb, start, cfg)
-    res.rejected_views = outliers
+        start.rejected_views = outliers
+        return start
+    res = _joint_refinement(cam, views, T_cb, start, cfg)
+    # A view is left out above when its LiDAR rectangle disagrees, but the refinement uses only its plane: a far
+    # board on a few rings has a poor rectangle and a good plane. Views whose returns lie on the board plane
+    # that the refined extrinsic predicts from the image come back.
+    back = [k for k in outliers if _on_predicted_plane(res.T_camera_lidar, all_T_cb[k], all_views[k].lidar_points, cfg)]
+    if back:
+        res = _joint_refinement(cam, views + [all_views[k] for k in back], T_cb + [all_T_cb[k] for k in back], res, cfg)
+        res.T_initial = start.T_camera_lidar
+    res.rejected_views = [k for k in outliers if k not in back]
     return res
 
 
-def plane_moments_points(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Six points and a weight whose weighted squared residuals to any plane equal those of `points`.
+def _on_predicted_plane(T: np.ndarray, T_cb: np.ndarray, pts: np.ndarray, cfg: ExtrinsicsConfig) -> bool:
+    """Whether LiDAR board returns lie on the board plane T_camera_board, given T_camera_lidar."""
+    r = _range_residuals(T, T_cb, pts)
+    tol = cfg.readmit_tolerance_m
+    return bool(np.mean(np.abs(r) < tol) >= 0.9 and abs(float(np.median(r))) < tol / 3)
 
-    A point-to-plane cost depends on the points only through their count, centroid and scatter; the centroid
-    plus and minus sqrt(3 lambda) along each principal axis reproduces all three, so a view of thousands of
-    returns costs the solver six residuals (same minimum, same Jacobian product J^T J).
+
+MIN_INCIDENCE_COS = 0.1  # returns hitting the board more grazing than ~84 degrees carry no plane information
+
+
+def _range_residuals(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Range errors (m) of LiDAR returns against the board plane of T_camera_board, with T = T_camera_lidar.
+
+    A LiDAR's noise lies along each return's ray, not along the plane normal. Point-to-plane distances would
+    treat it as isotropic, and on a tilted board the noise then tilts the fitted plane: the plane's scatter
+    matrix gains sigma^2 u u^T off its normal axis, which turned into 0.02-0.03 degrees of extrinsic rotation on
+    the synthetic rig. The distance along the ray, (n . p + d) / (n . u), is the range error itself, whose
+    likelihood is the one the noise has. The ray is taken through the LiDAR origin (the beam origins are ~3 cm
+    off it, changing n . u by well under 1 % at calibration distances).
     """
-    c = points.mean(axis=0)
-    lam, vec = np.linalg.eigh(np.cov((points - c).T, bias=True))
-    a = np.sqrt(3.0 * np.clip(lam, 0.0, None))
-    offs = (vec * a[None, :]).T  # rows: principal axes scaled
-    virt = np.concatenate([c + offs, c - offs])
-    return virt, float(np.sqrt(len(points) / 6.0))
-
-
-def _plane_residuals(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Signed distances (m) of LiDAR points, mapped by T_camera_lidar, to the board plane of T_camera_board."""
-    n = Tc[:3, 2]
-    return apply(T, pts) @ n - n @ Tc[:3, 3]
+    n_c = Tc[:3, 2]
+    dist = apply(T, pts) @ n_c - n_c @ Tc[:3, 3]
+    n_l = T[:3, :3].T @ n_c
+    cos = (pts @ n_l) / np.maximum(np.linalg.norm(pts, axis=1), 1e-9)
+    return dist / np.copysign(np.maximum(np.abs(cos), MIN_INCIDENCE_COS), cos)
 
 
 def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsConfig) -> ExtrinsicResult:
@@ -397,7 +412,7 @@ def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsC
     # (median-centred, since the starting extrinsic may still be off by a centimetre).
     px_res = [_reprojection(cam, Tc, v.object_points, v.uv) for Tc, v in zip(T_cb, views)]
     sigma_px = max(_robust_sigma(np.concatenate(px_res).ravel()), cfg.min_sigma_px)
-    pl_res = [_plane_residuals(T0, Tc, v.lidar_points) for Tc, v in zip(T_cb, views)]
+    pl_res = [_range_residuals(T0, Tc, v.lidar_points) for Tc, v in zip(T_cb, views)]
     sigma_m = max(_robust_sigma(np.concatenate([r - np.median(r) for r in pl_res])), cfg.min_sigma_m)
     corner_ok = [np.linalg.norm(r, axis=1) < cfg.outlier_sigmas * sigma_px * np.sqrt(2) for r in px_res]
     point_ok = [np.abs(r - np.median(r)) < cfg.outlier_sigmas * sigma_m for r in pl_res]
@@ -407,7 +422,7 @@ def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsC
         T = _compose(T0, x[:6])
         Tcs = [_compose(T_cb[k], x[6 + 6 * k : 12 + 6 * k]) for k in range(K)]
         px_res = [_reprojection(cam, Tc, v.object_points, v.uv) for Tc, v in zip(Tcs, views)]
-        pl_res = [_plane_residuals(T, Tc, v.lidar_points) for Tc, v in zip(Tcs, views)]
+        pl_res = [_range_residuals(T, Tc, v.lidar_points) for Tc, v in zip(Tcs, views)]
         new_corner_ok = [np.linalg.norm(r, axis=1) < cfg.outlier_sigmas * sigma_px * np.sqrt(2) for r in px_res]
         new_point_ok = [np.abs(r) < cfg.outlier_sigmas * sigma_m for r in pl_res]
         same = all(np.array_equal(a, b) for a, b in zip(new_corner_ok + new_point_ok, corner_ok + point_ok))
@@ -433,33 +448,82 @@ def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsC
     )
 
 
-def _solve_joint(cam, views, T_cb, T0, corner_ok, point_ok, sigma_px, sigma_m, x0) -> tuple[np.ndarray, np.ndarray]:
-    """One Levenberg-Marquardt solve of the joint problem; returns the parameters and the dense Jacobian."""
+def _left_jacobian(w: np.ndarray) -> np.ndarray:
+    """SO(3) left Jacobian: exp(w + d) = exp(J d) exp(w) to first order, so that d/dw = d/d(left) @ J."""
+    th = float(np.linalg.norm(w))
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-8:
+        return np.eye(3) + 0.5 * W
+    return np.eye(3) + (1 - np.cos(th)) / th**2 * W + (th - np.sin(th)) / th**3 * (W @ W)
+
+
+def _range_jacobian(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d `_range_residuals` / d (left rotation, translation) of T_camera_lidar and of T_camera_board: (N, 6) each."""
+    n, t_c = Tc[:3, 2], Tc[:3, 3]
+    Rp = pts @ T[:3, :3].T
+    q = Rp + T[:3, 3]
+    g = (pts / np.maximum(np.linalg.norm(pts, axis=1), 1e-9)[:, None]) @ T[:3, :3].T  # rays, camera frame
+    s = (q - t_c) @ n
+    c = g @ n
+    clipped = np.abs(c) < MIN_INCIDENCE_COS
+    ce = np.copysign(np.maximum(np.abs(c), MIN_INCIDENCE_COS), c)[:, None]
+    ds_ext = np.concatenate([np.cross(Rp, n), np.broadcast_to(n, Rp.shape)], axis=1)
+    ds_board = np.concatenate([np.cross(n, q - t_c), np.broadcast_to(-n, Rp.shape)], axis=1)
+    dc_ext = np.concatenate([np.cross(g, n), np.zeros_like(g)], axis=1)
+    dc_board = np.concatenate([np.cross(n, g), np.zeros_like(g)], axis=1)
+    dc_ext[clipped] = 0.0
+    dc_board[clipped] = 0.0
+    return (ds_ext * ce - s[:, None] * dc_ext) / ce**2, (ds_board * ce - s[:, None] * dc_board) / ce**2
+
+
+def _solve_joint(cam, views, T_cb, T0, corner_ok, point_ok, sigma_px, sigma_m, x0):
+    """One Levenberg-Marquardt solve of the joint problem; returns the parameters and the (sparse) Jacobian.
+
+    The LiDAR rows, tens of thousands, get their Jacobian in closed form (`_range_jacobian`); the few corner
+    rows per view by finite differences of the camera model.
+    """
     K = len(views)
-    virtual = [plane_moments_points(v.lidar_points[m]) for v, m in zip(views, point_ok)]
+    pts = [v.lidar_points[m] for v, m in zip(views, point_ok)]
     obj = [v.object_points[m] for v, m in zip(views, corner_ok)]
     uv = [v.uv[m] for v, m in zip(views, corner_ok)]
+    n_px = [2 * len(o) for o in obj]
+    starts = np.cumsum([0] + [a + len(p) for a, p in zip(n_px, pts)])
+
+    def poses(x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        return _compose(T0, x[:6]), [_compose(T_cb[k], x[6 + 6 * k : 12 + 6 * k]) for k in range(K)]
 
     def fun(x: np.ndarray) -> np.ndarray:
-        T = _compose(T0, x[:6])
+        T, Tcs = poses(x)
         out = []
         for k in range(K):
-            Tc = _compose(T_cb[k], x[6 + 6 * k : 12 + 6 * k])
-            out.append((_reprojection(cam, Tc, obj[k], uv[k]) / sigma_px).ravel())
-            pts, w = virtual[k]
-            out.append(_plane_residuals(T, Tc, pts) * (w / sigma_m))
+            out.append((_reprojection(cam, Tcs[k], obj[k], uv[k]) / sigma_px).ravel())
+            out.append(_range_residuals(T, Tcs[k], pts[k]) / sigma_m)
         return np.concatenate(out)
 
-    n_px = [2 * len(o) for o in obj]
-    n_res = sum(n_px) + 6 * K
-    sparsity = lil_matrix((n_res, 6 + 6 * K), dtype=np.int8)
-    row = 0
-    for k in range(K):
-        sparsity[row : row + n_px[k], 6 + 6 * k : 12 + 6 * k] = 1
-        row += n_px[k]
-        sparsity[row : row + 6, :6] = 1
-        sparsity[row : row + 6, 6 + 6 * k : 12 + 6 * k] = 1
-        row += 6
-    sol = least_squares(fun, x0, jac_sparsity=sparsity, method="trf", x_scale="jac")
-    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    return sol.x, J
+    def jac(x: np.ndarray) -> csr_matrix:
+        T, Tcs = poses(x)
+        J_ext = np.eye(6)
+        J_ext[:3, :3] = _left_jacobian(x[:3])
+        rows, cols, vals = [], [], []
+        for k in range(K):
+            xk = x[6 + 6 * k : 12 + 6 * k]
+            col_k = 6 + 6 * k + np.arange(6)
+            r0 = (_reprojection(cam, Tcs[k], obj[k], uv[k]) / sigma_px).ravel()
+            h = 1e-7
+            d_px = np.stack([((_reprojection(cam, _compose(T_cb[k], xk + h * e), obj[k], uv[k]) / sigma_px).ravel() - r0) / h
+                             for e in np.eye(6)], axis=1)
+            J_board = np.eye(6)
+            J_board[:3, :3] = _left_jacobian(xk[:3])
+            d_ext, d_brd = _range_jacobian(T, Tcs[k], pts[k])
+            blocks = ((starts[k], d_px, col_k), (starts[k] + n_px[k], d_ext @ J_ext / sigma_m, np.arange(6)),
+                      (starts[k] + n_px[k], d_brd @ J_board / sigma_m, col_k))
+            for r_start, block, c in blocks:
+                rr, cc = np.meshgrid(r_start + np.arange(len(block)), c, indexing="ij")
+                rows.append(rr.ravel())
+                cols.append(cc.ravel())
+                vals.append(block.ravel())
+        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(int(starts[-1]), 6 + 6 * K))
+
+    sol = least_squares(fun, x0, jac=jac, method="trf", x_scale="jac")
+    return sol.x, sol.jac

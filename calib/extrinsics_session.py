@@ -2,8 +2,9 @@
 
 The session's `calib/` holds board images (`calib/<board>/NNNNNN.png` with `frames.csv`) and the LiDAR stream
 recorded meanwhile (`calib/lidar.pcap`). For each image the board's corners are detected; the LiDAR frames
-within `hold_window_s` of the image (the board held still) are searched for the board, and their board returns
-pooled. Views where either sensor misses the board are skipped and reported.
+within `extrinsics.hold_window_s` of the image are searched for the board, and the returns of those frames whose
+board plane agrees with the one of the frame nearest the image (the board held still) are pooled. Views where
+either sensor misses the board are skipped and reported.
 """
 
 from __future__ import annotations
@@ -15,26 +16,24 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from limrsf.boards import parse_board
-from limrsf.calib.extrinsics import BoardView, ExtrinsicResult, solve_board_views
-from limrsf.calib.lidar_board import find_board_in_frame
+from limrsf.boards import BoardSpec, parse_board
+from limrsf.calib.extrinsics import BoardView, ExtrinsicResult, board_pose_in_camera, solve_board_views
+from limrsf.calib.lidar_board import LidarBoard, find_board_in_frame, find_board_near
 from limrsf.calib.targets import detect_images
 from limrsf.camera import CameraModel
-from limrsf.config import Config
+from limrsf.config import Config, ExtrinsicsConfig
 from limrsf.errors import LimrsfError
 from limrsf.frames import LidarFrame
 from limrsf.session import open_session, read_frames_csv
-from limrsf.transforms import apply
-
-HOLD_WINDOW_S = 0.3  # LiDAR frames this close to an image are taken to see the board where the image does
-
+from limrsf.transforms import apply, invert
 
 @dataclass
 class SessionViews:
     views: list[BoardView]
     used: list[str] = field(default_factory=list)  # image files whose view went into the solve
     skipped: dict[str, str] = field(default_factory=dict)  # image file -> why it was left out
-    lidar_frames_used: int = 0
+    lidar_frames_used: int = 0  # summed over the views: frames whose board returns were pooled
+    guided: list[str] = field(default_factory=list)  # image files whose LiDAR board was found by prediction
     first: tuple[Path, list[LidarFrame]] | None = None  # an image and its LiDAR frames, for the overlay
 
 
@@ -43,22 +42,82 @@ def _frame_stamp(f: LidarFrame) -> int:
     return int(ts[0] + (ts[-1] - ts[0]) // 2) if len(ts) else 0
 
 
-def pooled_board_view(spec, ids: np.ndarray, uv: np.ndarray, frames: list[LidarFrame], meta) -> BoardView | None:
-    """One view: detected corners plus the board returns of every LiDAR frame in which the board is found.
+def _same_plane(a: LidarBoard, b: LidarBoard, cfg: ExtrinsicsConfig) -> bool:
+    """Whether board `b` lies where board `a` does: parallel, and its points on `a`'s plane."""
+    angle = np.degrees(np.arccos(np.clip(abs(float(a.normal @ b.normal)), 0.0, 1.0)))
+    offset = abs(float(np.mean(b.points @ a.normal + a.distance_m)))
+    return angle <= cfg.hold_angle_tol_deg and offset <= cfg.hold_plane_tol_m
 
-    None when no frame shows the board. The board held still over several frames gives several times the
-    returns, which is what pins the plane (and so the rotation) down.
+
+def pooled_board_view(spec, ids: np.ndarray, uv: np.ndarray, frames: list[LidarFrame], meta,
+                      cfg: ExtrinsicsConfig = ExtrinsicsConfig(), guess: np.ndarray | None = None) -> BoardView | None:
+    """One view: detected corners plus the board returns of the LiDAR frames that saw the board held still.
+
+    `frames` are ordered nearest the image first; the nearest frame that shows the board is the reference, and
+    every other frame whose board agrees with it (`_same_plane`) adds its returns: the board held still over
+    several frames gives several times the returns, which is what pins the plane (and so the rotation) down,
+    while frames in which the board was still moving are left out. None when no frame shows the board.
+    With `guess` (a predicted T_lidar_board) the board is looked for only where it is predicted.
     """
     found = []
     for f in frames:
         try:
-            found.append(find_board_in_frame(f, meta, spec))
+            found.append(find_board_in_frame(f, meta, spec) if guess is None else find_board_near(f.points(), spec, guess))
         except LimrsfError:
             continue
     if not found:
         return None
+    held = [b for b in found if _same_plane(found[0], b, cfg)]
     return BoardView(spec.corner_points(), np.asarray(ids), np.asarray(uv, float),
-                     np.concatenate([b.points for b in found]), found[0].candidates())
+                     np.concatenate([b.points for b in held]), found[0].candidates(), len(held))
+
+
+@dataclass(frozen=True)
+class ViewCapture:
+    """What one board image brings: its detection and the LiDAR frames around it, nearest first."""
+
+    name: str  # the image file
+    spec: BoardSpec
+    ids: np.ndarray
+    uv: np.ndarray
+    frames: list[LidarFrame]
+
+
+def board_views(captures: list[ViewCapture], cam: CameraModel, meta, cfg: ExtrinsicsConfig,
+                out: SessionViews | None = None) -> SessionViews:
+    """Board views of image + LiDAR captures, in two passes.
+
+    The board is searched for in the whole LiDAR frame first; where that fails (a board the range jumps do not
+    separate from what is behind it), the extrinsic from the views found so far predicts where the board is,
+    and it is looked for there.
+    """
+    out = out if out is not None else SessionViews([])
+    pending = []
+    for c in captures:
+        view = pooled_board_view(c.spec, c.ids, c.uv, c.frames, meta, cfg)
+        if view is None:
+            out.skipped[c.name] = "board not found in the LiDAR frames of this image"
+            pending.append(c)
+        else:
+            _add(out, c, view)
+    if pending and len(out.views) >= cfg.min_views:
+        T_rough = solve_board_views(cam, out.views, cfg).T_camera_lidar
+        for c in pending:
+            T_cb = board_pose_in_camera(cam, c.spec.corner_points(), c.ids, c.uv)
+            view = pooled_board_view(c.spec, c.ids, c.uv, c.frames, meta, cfg, invert(T_rough) @ T_cb)
+            if view is not None:
+                del out.skipped[c.name]
+                out.guided.append(c.name)
+                _add(out, c, view)
+    return out
+
+
+def _add(out: SessionViews, c: ViewCapture, view: BoardView) -> None:
+    out.views.append(view)
+    out.used.append(c.name)
+    out.lidar_frames_used += view.n_frames
+    if out.first is None:
+        out.first = (Path(c.name), c.frames)
 
 
 def session_board_views(session_dir: str | Path, cam: CameraModel, cfg: Config, show_progress: bool = False) -> SessionViews:
@@ -75,7 +134,8 @@ def session_board_views(session_dir: str | Path, cam: CameraModel, cfg: Config, 
     frames = list(read_frames(pcap, meta_path))
     stamps = np.array([_frame_stamp(f) for f in frames], np.int64)
     out = SessionViews([])
-    used_frames: set[int] = set()
+    captures = []
+    window_ns = cfg.extrinsics.hold_window_s * 1e9
     for b in boards:
         spec = parse_board(b["spec"])
         records = read_frames_csv(s.path(b["folder"]) / "frames.csv")
@@ -88,21 +148,15 @@ def session_board_views(session_dir: str | Path, cam: CameraModel, cfg: Config, 
             if det.status == "NOT_FOUND" or len(det.ids) < cfg.calib.min_corners_per_view:
                 out.skipped[name] = f"board not found in the image ({det.reason or det.status})"
                 continue
-            mid = rec.device_stamp_ns + int(round(rec.exposure_us * 500))
-            near = np.flatnonzero(np.abs(stamps - mid) <= HOLD_WINDOW_S * 1e9)
+            gap = np.abs(stamps - (rec.device_stamp_ns + int(round(rec.exposure_us * 500))))  # mid-exposure
+            near = np.flatnonzero(gap <= window_ns)
             if not near.size:
-                out.skipped[name] = "no LiDAR frame within the hold window of this image"
+                out.skipped[name] = f"no LiDAR frame within {cfg.extrinsics.hold_window_s:g} s of this image"
                 continue
-            view = pooled_board_view(spec, det.ids, det.corners_px, [frames[i] for i in near], meta)
-            if view is None:
-                out.skipped[name] = "board not found in the LiDAR frames of this image"
-                continue
-            used_frames.update(int(i) for i in near)
-            out.views.append(view)
-            out.used.append(name)
-            if out.first is None:
-                out.first = (rec.path, [frames[i] for i in near])
-    out.lidar_frames_used = len(used_frames)
+            near = near[np.argsort(gap[near], kind="stable")]
+            captures.append(ViewCapture(name, spec, np.asarray(det.ids), np.asarray(det.corners_px, float),
+                                        [frames[i] for i in near]))
+    board_views(captures, cam, meta, cfg.extrinsics, out)
     if not out.views:
         raise LimrsfError("no calibration view where both the camera and the LiDAR see the board", s.root)
     return out
@@ -174,7 +228,7 @@ def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_
     else:
         res, sv = calibrate_session(session, cam, cfg, show_progress)
         report.update(source=str(session), views_used=len(sv.views), views_skipped=sv.skipped,
-                      lidar_frames_used=sv.lidar_frames_used)
+                      views_found_by_prediction=sv.guided, lidar_frames_used=sv.lidar_frames_used)
         if sv.first is not None:
             image_path, lframes = sv.first
             ov = overlay_image(read_image(image_path), lframes[0].points(), res.T_camera_lidar, cam)

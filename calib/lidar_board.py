@@ -25,13 +25,22 @@ MAX_RANGE_M = 6.0  # boards further away get too few rings to fit
 PLANE_THRESHOLD_M = 0.03  # RANSAC inlier distance (3 sigma of the OS0-32's range noise)
 RING_GAP_RAD = np.radians(2.9)  # OS0-32: 90 degrees over 32 rings
 CLUSTER_EPS_RING_GAPS = 1.5
+COLUMN_GAP_RAD = 2 * np.pi / 1024  # 1024 columns; at 512 the radius below still spans two columns
+ISOLATION_COLUMN_GAPS = 4.0
+ISOLATION_MIN_NEIGHBOURS = 2  # fewer neighbours (itself not counted) within that radius: an isolated point
 CLUSTER_EPS_MIN_M = 0.05
 MIN_POINTS = 40
 MAX_PLANES = 12
+RANSAC_ITERATIONS = 300
+RANSAC_SCORE_SAMPLE = 2000
 PLANES_PER_SEGMENT = 4
 SIZE_TOLERANCE = (0.2, 0.45)  # relative width / height mismatch allowed (height: sparse rings)
+OVERSIZE = (1.05, 0.05)  # at most this factor plus this many metres larger: range noise along tilted rays
+# spreads a board's returns over its edges by a centimetre or two on each side
 JUMP_M = 0.05  # neighbouring pixels further apart in range than this (+ a fraction of the range) are cut apart
 JUMP_FRACTION = 0.05  # a board tilted 40 degrees at 3 m steps ~10 cm between rings
+GUIDED_OUTLINE_M = 0.02  # a predicted board's outline is grown by this much (the size check allows 5 %)
+GUIDED_BAND_M = 0.05  # ... and returns this far off its plane are kept (then the RANSAC band applies)
 
 
 @dataclass(frozen=True)
@@ -86,9 +95,18 @@ def _rectangle(pts: np.ndarray, n: np.ndarray, d: float, spec: BoardSpec) -> tup
 
 def _trim(cl: np.ndarray, spec: BoardSpec) -> np.ndarray:
     """Drop points further from the cluster's median than the board's half diagonal (other surfaces that
-    graze the board's plane at its rim)."""
+    graze the board's plane at its rim), and isolated points: a noise tail of a wall just behind the board
+    falls inside the plane's band now and then, and one such point a ring gap off the edge widens the
+    rectangle past the board's size."""
+    from scipy.spatial import cKDTree
+
     half_diag = 0.5 * float(np.hypot(*spec.outer_size_m))
-    return cl[np.linalg.norm(cl - np.median(cl, axis=0), axis=1) <= 1.05 * half_diag]
+    cl = cl[np.linalg.norm(cl - np.median(cl, axis=0), axis=1) <= 1.05 * half_diag]
+    if len(cl) < MIN_POINTS:
+        return cl
+    radius = ISOLATION_COLUMN_GAPS * COLUMN_GAP_RAD * float(np.median(np.linalg.norm(cl, axis=1)))
+    counts = cKDTree(cl).query_ball_point(cl, radius, return_length=True)
+    return cl[counts > ISOLATION_MIN_NEIGHBOURS]
 
 
 def _match(cl: np.ndarray, spec: BoardSpec) -> float | None:
@@ -102,7 +120,8 @@ def _match(cl: np.ndarray, spec: BoardSpec) -> float | None:
         return None
     _, w, h, _ = _rectangle(cl, n, d, spec)
     ew, eh = abs(w - long_side) / long_side, abs(h - short_side) / short_side
-    if ew <= SIZE_TOLERANCE[0] and eh <= SIZE_TOLERANCE[1] and w <= long_side * 1.05 and h <= short_side * 1.05:
+    if ew <= SIZE_TOLERANCE[0] and eh <= SIZE_TOLERANCE[1] and w <= long_side * OVERSIZE[0] + OVERSIZE[1] \
+            and h <= short_side * OVERSIZE[0] + OVERSIZE[1]:
         return ew + eh
     return None
 
@@ -135,16 +154,53 @@ def range_segments(xyz: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
     return [pts[lab == k] for k in np.flatnonzero(counts >= MIN_POINTS)]
 
 
-def _planar_clusters(points: np.ndarray, max_planes: int) -> list[np.ndarray]:
+def ransac_plane(points: np.ndarray, threshold_m: float, iterations: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of the points within `threshold_m` of the plane through three of `points` that has the most such
+    points (all hypotheses scored at once), the band then re-centred on their least-squares plane.
+
+    Ours rather than Open3D's `segment_plane`: that one runs its iterations on several threads and gives
+    slightly different inlier sets from run to run even when seeded, which moved calibrations by 0.01 degrees.
+    """
+    n = len(points)
+    if n < 3:
+        return np.arange(n)
+    tri = points[rng.integers(0, n, size=(iterations, 3))]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-12
+    if not ok.any():
+        return np.arange(n)
+    normals = normals[ok] / norm[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, tri[ok, 0])
+    # Hypotheses are scored on a sample of the points: a plane holding a share f of them holds about f of the
+    # sample, and scoring is what costs.
+    sample = points if n <= RANSAC_SCORE_SAMPLE else points[rng.choice(n, RANSAC_SCORE_SAMPLE, replace=False)]
+    best, best_count = 0, -1
+    for start in range(0, len(normals), 64):  # blocks of hypotheses bound the (N, 64) distance matrix
+        d = np.abs(sample @ normals[start : start + 64].T + offsets[start : start + 64])
+        counts = np.count_nonzero(d < threshold_m, axis=0)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best, best_count = start + k, int(counts[k])
+    inl = np.flatnonzero(np.abs(points @ normals[best] + offsets[best]) < threshold_m)
+    # The band about a plane through three noisy points cuts the noise's tails unevenly (a tilt, a bias of a
+    # millimetre); re-centre it on the least-squares plane of the inliers.
+    for _ in range(3):
+        if len(inl) < 3:
+            break
+        n, d, _ = _fit_plane(points[inl])
+        inl = np.flatnonzero(np.abs(points @ n + d) < threshold_m)
+    return inl
+
+
+def _planar_clusters(points: np.ndarray, max_planes: int, rng: np.random.Generator) -> list[np.ndarray]:
     """Peel up to `max_planes` RANSAC planes off `points`; each plane's inliers split into connected clusters."""
     out = []
     rest = points
     for _ in range(max_planes):
         if len(rest) < MIN_POINTS:
             break
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
-        _, inl = pc.segment_plane(PLANE_THRESHOLD_M, 3, 300)
-        inl = np.asarray(inl)
+        inl = ransac_plane(rest, PLANE_THRESHOLD_M, RANSAC_ITERATIONS, rng)
         if len(inl) < MIN_POINTS:
             break
         plane_pts = rest[inl]
@@ -175,24 +231,39 @@ def find_board_in_frame(frame, meta, spec: BoardSpec, seed: int = 0) -> LidarBoa
 
     if frame.shape[0] == 1:
         return find_board(frame.points(), spec, seed)
-    o3d.utility.random.seed(seed)
+    rng = np.random.default_rng(seed)
     segments = range_segments(destagger(meta, frame.xyz), destagger(meta, frame.returns))
     diag = float(np.hypot(*spec.outer_size_m))
     extent = [float(np.linalg.norm(seg.max(axis=0) - seg.min(axis=0))) for seg in segments]
     # A board held in the air is a segment of its own: try those first, peel big segments only if need be.
     small = [seg for seg, e in zip(segments, extent) if e <= 1.5 * diag]
     try:
-        return _best_board([c for seg in small for c in _planar_clusters(seg, 1)], spec)
+        return _best_board([c for seg in small for c in _planar_clusters(seg, 1, rng)], spec)
     except LimrsfError:
         large = [seg for seg, e in zip(segments, extent) if e > 1.5 * diag]
-        return _best_board([c for seg in large for c in _planar_clusters(seg, PLANES_PER_SEGMENT)], spec)
+        return _best_board([c for seg in large for c in _planar_clusters(seg, PLANES_PER_SEGMENT, rng)], spec)
 
 
 def find_board(points: np.ndarray, spec: BoardSpec, seed: int = 0) -> LidarBoard:
     """Locate `spec`'s board among (N, 3) LiDAR-frame points; LimrsfError if no board-sized plane is there."""
     pts = points[(np.linalg.norm(points, axis=1) < MAX_RANGE_M) & np.all(np.isfinite(points), axis=1)]
-    o3d.utility.random.seed(seed)
-    return _best_board(_planar_clusters(pts, MAX_PLANES), spec)
+    return _best_board(_planar_clusters(pts, MAX_PLANES, np.random.default_rng(seed)), spec)
+
+
+def find_board_near(points: np.ndarray, spec: BoardSpec, T_lidar_board_guess: np.ndarray, seed: int = 0) -> LidarBoard:
+    """The board where a rough extrinsic predicts it: the returns within the predicted outline (grown by
+    GUIDED_OUTLINE_M) and near the predicted plane (GUIDED_BAND_M), then the usual plane fit and size check.
+
+    For boards that range jumps cannot cut free of their surroundings (held against a wall, touching a desk
+    edge, on a stand): no search over the whole frame, so nothing else of board size can be taken for it.
+    """
+    T = T_lidar_board_guess
+    loc = (points - T[:3, 3]) @ T[:3, :3]
+    oc = spec.outer_corners()
+    m = GUIDED_OUTLINE_M
+    near = ((np.abs(loc[:, 2]) < GUIDED_BAND_M) & (loc[:, 0] > oc[0, 0] - m) & (loc[:, 0] < oc[2, 0] + m)
+            & (loc[:, 1] > oc[0, 1] - m) & (loc[:, 1] < oc[2, 1] + m))
+    return _best_board(_planar_clusters(points[near], 1, np.random.default_rng(seed)), spec)
 
 
 def _board_from_cluster(cl: np.ndarray, spec: BoardSpec) -> LidarBoard:

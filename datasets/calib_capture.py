@@ -271,6 +271,15 @@ class ExtrinsicsCapture:
     T_camera_lidar: np.ndarray
     T_map_lidar: np.ndarray
 
+    def view_captures(self, noise_px: float, rng: np.random.Generator) -> list:
+        """Per view, the truth's pixel corners plus Gaussian noise (px) with the view's LiDAR frames, as the
+        extrinsic calibration takes them (`limrsf.calib.extrinsics_session.ViewCapture`)."""
+        from limrsf.calib.extrinsics_session import ViewCapture
+
+        return [ViewCapture(f"view {k}", self.spec, np.arange(len(t.corners_px)),
+                            t.corners_px + rng.normal(0.0, noise_px, t.corners_px.shape), frames)
+                for k, (t, frames) in enumerate(zip(self.views, self.lidar_frames))]
+
 
 def extrinsics_capture(
     room: Scene,

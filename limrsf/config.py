@@ -65,7 +65,7 @@ class SimConfig:
     small_camera_rate_hz: float = 0.5
     calib_views: int = 24  # board views rendered per board type
     small_calib_views: int = 6
-    calib_hold_frames: int = 5  # LiDAR frames per calibration view (the board held still for half a second)
+    calib_hold_frames: int = 10  # LiDAR frames per calibration view (the board held still for a second)
     calib_supersample: int = 4  # anti-aliasing of board edges in calibration images
     camera_mount_xyz_m: tuple[float, ...] = (0.045, -0.01, 0.065)  # camera centre in the LiDAR frame
     camera_mount_rpy_deg: tuple[float, ...] = (0.8, -0.6, 1.1)  # mount error on top of the nominal axis change
@@ -91,11 +91,14 @@ class ExtrinsicsConfig:
     min_views: int = 3
     view_outlier_deg: float = 3.0  # a board view whose own rough extrinsic is further off the consensus is dropped
     view_outlier_m: float = 0.10
+    readmit_tolerance_m: float = 0.03  # ... but readmitted when 90 % of its returns are this close to its plane
     min_spread_ratio: float = 0.02  # second / first singular value of the 3D points: below this, collinear
     min_image_spread_px: float = 10.0
     max_sigma_rotation_deg: float = 2.0  # a worse 1-sigma rotation means ill-conditioned data
     max_sigma_translation_m: float = 0.2
-    max_time_gap_ms: float = 60.0  # camera image to LiDAR frame, for board views found by time
+    hold_window_s: float = 1.0  # LiDAR frames this close to a board image are searched for the held board
+    hold_plane_tol_m: float = 0.01  # ... and pooled when their board plane is this close to the nearest frame's
+    hold_angle_tol_deg: float = 2.0  # ... and this parallel to it (a still board; loose, so that noise never decides)
 
 
 @dataclass(frozen=True)

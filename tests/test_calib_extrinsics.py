@@ -13,7 +13,7 @@ import pytest
 
 from limrsf.boards import parse_board
 from limrsf.calib.extrinsics import Pairs, read_pairs, solve_board_views, solve_pairs, write_pairs
-from limrsf.calib.extrinsics_session import pooled_board_view
+from limrsf.calib.extrinsics_session import board_views
 from limrsf.config import Config
 from limrsf.datasets.camera_sim import blackfly_s_model
 from limrsf.errors import LimrsfError
@@ -41,9 +41,7 @@ def _one_seed(seed: int) -> tuple[float, float, float, float, int]:
     cap = extrinsics_capture(room.scene, spec, cam, T_true, calibration_rig_pose(room, cfg), N_VIEWS, seed, cfg.lidar,
                              distance_m=(1.2, 3.0), frames_per_view=HOLD_FRAMES)
     rng = np.random.default_rng(1000 + seed)
-    views = [pooled_board_view(spec, np.arange(len(t.corners_px)), t.corners_px + rng.normal(0.0, CORNER_NOISE_PX, t.corners_px.shape),
-                               frames, cap.meta) for t, frames in zip(cap.views, cap.lidar_frames)]
-    views = [v for v in views if v is not None]
+    views = board_views(cap.view_captures(CORNER_NOISE_PX, rng), cam, cap.meta, cfg.extrinsics).views
     r = solve_board_views(cam, views, cfg.extrinsics)
     return (rotation_angle_deg(r.T_camera_lidar, T_true), r.sigma_rotation_deg,
             float(np.linalg.norm(r.T_camera_lidar[:3, 3] - T_true[:3, 3])), r.sigma_translation_m, len(views))
@@ -178,3 +176,39 @@ def test_extrinsics_cli_bad_input(tmp_path: Path, small_session: Path):
     r = _cli("calib", "extrinsics", "--camera", str(small_session / "gt" / "camera.yaml"), "--session",
              str(tmp_path), "--out", str(tmp_path / "e.yaml"), cwd=tmp_path)
     assert r.returncode == 2 and "session" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_board_in_front_of_a_wall():
+    """A board 6 cm in front of a wall, so that range jumps do not cut it free: both the whole-frame search
+    (which once took a wall's stray noise tail for a board edge) and the search around a slightly wrong
+    prediction (0.3 deg, 1 cm) return the board's returns only, and its plane."""
+    from limrsf.calib.lidar_board import find_board_in_frame, find_board_near
+    from limrsf.datasets.calib_capture import board_scene, board_texture
+    from limrsf.datasets.lidar_sim import simulate_frames
+    from limrsf.datasets.scene import SceneBuilder, merge
+    from limrsf.datasets.textures import Material
+    from limrsf.drivers.ouster_meta import os0_32_meta
+    from limrsf.trajectory import Trajectory
+    from limrsf.transforms import euler_deg, make_transform
+
+    cfg = Config()
+    spec = parse_board("chessboard:9x6:0.08")
+    R = np.column_stack([(0.0, -1.0, 0.0), (0.0, 0.0, -1.0), (1.0, 0.0, 0.0)])  # printed face towards the sensor
+    pw, ph = spec.pattern_size_m
+    T_board = make_transform(R, np.array([2.0, 0.0, 0.1]) - R @ np.array([pw / 2, ph / 2, 0.0]))
+    b = SceneBuilder(0.1)
+    b.quad(np.array([2.06, 3.0, -1.5]), np.array([0.0, -6.0, 0.0]), np.array([0.0, 0.0, 3.0]), Material.WALL,
+           b.new_object("wall"))
+    scene = merge(b.build(), board_scene(spec, board_texture(spec), T_board, 0.1))
+    meta = os0_32_meta(cfg.lidar.columns, cfg.lidar.rate_hz, cfg.lidar.udp_profile)
+    period = int(round(1e9 / meta.rate_hz))
+    still = Trajectory(np.array([0, 3 * period], np.int64), np.stack([np.eye(4), np.eye(4)]))
+    frame = next(simulate_frames(scene, meta, still, np.array([period], np.int64), cfg.lidar, 3, static=True)).frame
+    pts = frame.points()
+    on_board = np.abs((pts - T_board[:3, 3]) @ T_board[:3, 2]) < 0.03
+    guess = make_transform(euler_deg(0.3, -0.3, 0.2), np.array([0.005, -0.008, 0.004])) @ T_board
+    for found in (find_board_in_frame(frame, meta, spec), find_board_near(pts, spec, guess)):
+        dist = (found.points - T_board[:3, 3]) @ T_board[:3, 2]
+        assert np.all(np.abs(dist) < 0.04)  # none of the wall, 6 cm behind
+        assert len(found.points) >= 0.95 * on_board.sum()
+        assert np.degrees(np.arccos(abs(found.normal @ T_board[:3, 2]))) < 0.5
