@@ -23,6 +23,7 @@ import numpy as np
 from limrsf.boards import parse_board
 from limrsf.calib.extrinsics import solve_board_views
 from limrsf.calib.extrinsics_session import board_views
+from limrsf.camera import read_camera_yaml
 from limrsf.config import Config
 from limrsf.datasets.calib_capture import extrinsics_capture
 from limrsf.datasets.camera_sim import blackfly_s_model
@@ -36,6 +37,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--hold", type=int, default=5, help="LiDAR frames per board pose")
+    ap.add_argument("--session-seeds", type=int, default=6, help="rendered small sessions calibrated end to end")
     args = ap.parse_args()
     cfg = Config()
     room = build_room(cfg.sim, small=True, seed=0)
@@ -79,6 +81,34 @@ def main() -> None:
         dt = time.perf_counter() - t0
     print(f"`limrsf calib extrinsics --session` (12 rendered views, detection included): {dt:.1f} s "
           f"(target 10 s: {dt / 10:.2f} of it)")
+    rendered_sessions(args.session_seeds)
+
+
+def rendered_sessions(n_seeds: int) -> None:
+    """End to end on rendered images: `sim room --small` sessions (6 ChArUco + 6 chessboard views, each held
+    for 10 LiDAR frames), detection, LiDAR board finding and the joint solve, against the sessions' truth."""
+    from limrsf.calib.extrinsics_session import calibrate_session
+    from limrsf.datasets.sim_room import simulate_room
+    from limrsf.rig import read_extrinsics_yaml
+
+    cfg = Config()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(1, n_seeds + 1):
+            s = Path(tmp) / f"s{seed}"
+            simulate_room(s, cfg, seed=seed, small=True, show_progress=False)
+            cam = read_camera_yaml(s / "gt" / "camera.yaml")
+            res, sv = calibrate_session(s, cam, cfg)
+            T_true = read_extrinsics_yaml(s / "gt" / "extrinsics.yaml")
+            rows.append((rotation_angle_deg(res.T_camera_lidar, T_true), res.sigma_rotation_deg,
+                         np.linalg.norm(res.T_camera_lidar[:3, 3] - T_true[:3, 3]), res.sigma_translation_m,
+                         len(sv.views), len(sv.guided)))
+    a = np.array(rows)
+    print(f"\nrendered sessions, seeds 1-{n_seeds}: rotation error deg median {np.median(a[:, 0]):.4f} / max "
+          f"{a[:, 0].max():.4f} (1-sigma median {np.median(a[:, 1]):.4f}); translation mm median "
+          f"{1000 * np.median(a[:, 2]):.2f} / max {1000 * a[:, 2].max():.2f}; views used {a[:, 4].min():.0f}-"
+          f"{a[:, 4].max():.0f} of 12 ({a[:, 5].sum():.0f} found by prediction); truth within 3 sigma "
+          f"{100 * np.mean((a[:, 0] <= 3 * a[:, 1]) & (a[:, 2] <= 3 * a[:, 3])):.0f} %")
 
 
 if __name__ == "__main__":

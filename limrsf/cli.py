@@ -164,8 +164,9 @@ def cmd_calib_extrinsics(args: argparse.Namespace, cfg: Config) -> int:
     print(f"  translation {t[0]:+.4f} {t[1]:+.4f} {t[2]:+.4f} m, 1-sigma {rep['sigma_rotation_deg']:.4f} deg / "
           f"{1000 * rep['sigma_translation_m']:.2f} mm")
     if "views_used" in rep:
-        print(f"  board views used {rep['views_used']}, skipped {len(rep['views_skipped'])}"
-              + (f"; overlay {rep['overlay']}" if "overlay" in rep else ""))
+        guided = len(rep["views_found_by_prediction"])
+        print(f"  board views used {rep['views_used']}" + (f" ({guided} found in the LiDAR where predicted)" if guided else "")
+              + f", skipped {len(rep['views_skipped'])}" + (f"; overlay {rep['overlay']}" if "overlay" in rep else ""))
     print("  " + rep["tf2_static_transform_publisher"])
     write_json(args.json, rep)
     return 0

@@ -158,7 +158,9 @@ def test_session_extrinsics_from_rendered_views(small_session: Path, tmp_path: P
     T = read_extrinsics_yaml(out)
     T_true = read_extrinsics_yaml(small_session / "gt" / "extrinsics.yaml")
     rep = json.loads((tmp_path / "e.json").read_text())
-    assert rep["views_used"] >= 10 and rep["method"] == "joint-board-planes"
+    # Every view: one of the chessboard's touches an object behind it and is found where predicted.
+    assert rep["views_used"] == 12 and rep["method"] == "joint-board-planes"
+    assert rep["views_found_by_prediction"] and not rep["views_skipped"]
     assert rotation_angle_deg(T, T_true) <= 0.05 and np.linalg.norm(T[:3, 3] - T_true[:3, 3]) <= 0.003
     for key in ("rms_px", "T_camera_lidar", "sigma_rotation_deg", "sigma_translation_m", "n_correspondences", "n_inliers"):
         assert key in rep
