@@ -20,7 +20,7 @@ def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_pr
     from limrsf.session import open_session
 
     out = Path(out)
-    steps = 3
+    steps = 4
     summary: dict[str, str] = {}
 
     def step(k: int, text: str) -> None:
@@ -52,7 +52,12 @@ def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_pr
     )
 
     t = time.monotonic()
-    step(3, f"fusion: colourise the session with its true poses and calibration -> {out / 'colored.ply'}")
+    step(3, "calib: intrinsics from the session's ChArUco images, then the LiDAR-camera extrinsic")
+    camera_yaml, extrinsics_yaml, text = calibrate_demo_session(session, out, cfg, show_progress)
+    summary["calib"] = f"{text} ({time.monotonic() - t:.1f} s)"
+
+    t = time.monotonic()
+    step(4, f"fusion: colourise the session with the calibration and its true poses -> {out / 'colored.ply'}")
     from dataclasses import replace
 
     from limrsf.fusion.pipeline import colorize_session
@@ -60,8 +65,7 @@ def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_pr
     # The simulated camera runs at 1 Hz (the real one at 30): pair each LiDAR frame with the nearest image.
     rate = cfg.sim.small_camera_rate_hz if quick else cfg.sim.camera_rate_hz
     fcfg = replace(cfg, fusion=replace(cfg.fusion, max_time_gap_ms=max(cfg.fusion.max_time_gap_ms, 500.0 / rate)))
-    gt = session.ground_truth
-    col, _ = colorize_session(session.root, gt["camera"], gt["extrinsics"], poses=gt["trajectory"],
+    col, _ = colorize_session(session.root, camera_yaml, extrinsics_yaml, poses=session.ground_truth["trajectory"],
                               out=out / "colored.ply", cfg=fcfg, show_progress=show_progress)
     summary["fusion"] = (
         f"colored.ply {col.points} points, {100 * col.colored_points / max(col.points, 1):.0f}% coloured by "
@@ -70,3 +74,30 @@ def run_demo(out: Path, cfg: Config, quick: bool = False, seed: int = 0, show_pr
     )
     summary["outputs"] = str(out)
     return summary
+
+
+def calibrate_demo_session(session, out: Path, cfg: Config, show_progress: bool) -> tuple[Path, Path, str]:
+    """Calibrate a synthetic session as a user would (`calib intrinsics`, then `calib extrinsics --session`);
+    return camera.yaml, extrinsics.yaml and a line comparing them with the session's truth."""
+    from limrsf.boards import parse_board
+    from limrsf.calib.extrinsics_session import run_extrinsics
+    from limrsf.calib.intrinsics import calibrate_images, write_outputs
+    from limrsf.camera import read_camera_yaml
+    from limrsf.rig import read_extrinsics_yaml
+    from limrsf.session import read_frames_csv
+    from limrsf.transforms import rotation_angle_deg
+
+    board = next(b for b in session.info["calibration"]["boards"] if b["spec"].startswith("charuco"))
+    images = [r.path for r in read_frames_csv(session.path(board["folder"]) / "frames.csv")]
+    intr = calibrate_images(images, parse_board(board["spec"]), cfg=cfg.calib, show_progress=show_progress)
+    camera_yaml, extrinsics_yaml = out / "camera.yaml", out / "extrinsics.yaml"
+    write_outputs(intr, camera_yaml, None, cfg.calib)
+    ext = run_extrinsics(camera_yaml, extrinsics_yaml, cfg, session=session.root, show_progress=show_progress)
+    gt = session.ground_truth
+    K, K_true = intr.camera.K, read_camera_yaml(gt["camera"]).K
+    T, T_true = read_extrinsics_yaml(extrinsics_yaml), read_extrinsics_yaml(gt["extrinsics"])
+    text = (f"camera.yaml from {len(images)} images (rms {intr.rms_px:.3f} px; fx {100 * (K[0, 0] / K_true[0, 0] - 1):+.3f} %, "
+            f"cx {K[0, 2] - K_true[0, 2]:+.2f} px, cy {K[1, 2] - K_true[1, 2]:+.2f} px off the truth), extrinsics.yaml "
+            f"from {ext['views_used']} board views ({rotation_angle_deg(T, T_true):.4f} deg, "
+            f"{1000 * np.linalg.norm(T[:3, 3] - T_true[:3, 3]):.2f} mm off the truth)")
+    return camera_yaml, extrinsics_yaml, text
