@@ -8,8 +8,9 @@ Two sources of 2D-3D correspondences:
 The solve: RANSAC PnP (SQPnP, EPnP as fallback) for a start, then Levenberg-Marquardt over every view jointly with
 a robust loss. With board views the refinement goes further by default: each view's board pose in the camera is a
 free parameter tied to its image corners (reprojection residuals), and every LiDAR return on the board must lie
-on that plane (residuals measured along each return's ray, where the range noise is). The plane is what a 32-beam LiDAR measures well; the rectangle's in-plane
-position is not, so the corners from the rectangle only start the solve. Residuals are weighted by their robust
+on that plane (residuals measured along each return's ray, where the range noise is). The plane is what a 32-beam
+LiDAR measures well; the rectangle's in-plane position is not, so the corners from the rectangle only start the
+solve. Residuals are weighted by their robust
 sigmas, so the covariance from the Jacobian is in physical units; it is reported as 1-sigma rotation (degrees,
 RMS over the three axes) and translation (metres).
 """
@@ -30,6 +31,9 @@ from limrsf.camera import CameraModel
 from limrsf.config import ExtrinsicsConfig
 from limrsf.errors import LimrsfError
 from limrsf.transforms import apply, invert, make_transform
+
+MIN_INCIDENCE_COS = 0.1  # returns hitting the board more grazing than ~84 degrees carry no plane information
+READMIT_SHARE = 0.9  # a left-out view comes back when this share of its returns lie on its predicted plane
 
 
 @dataclass(frozen=True)
@@ -381,10 +385,7 @@ def _on_predicted_plane(T: np.ndarray, T_cb: np.ndarray, pts: np.ndarray, cfg: E
     """Whether LiDAR board returns lie on the board plane T_camera_board, given T_camera_lidar."""
     r = _range_residuals(T, T_cb, pts)
     tol = cfg.readmit_tolerance_m
-    return bool(np.mean(np.abs(r) < tol) >= 0.9 and abs(float(np.median(r))) < tol / 3)
-
-
-MIN_INCIDENCE_COS = 0.1  # returns hitting the board more grazing than ~84 degrees carry no plane information
+    return bool(np.mean(np.abs(r) < tol) >= READMIT_SHARE and abs(float(np.median(r))) < tol / 3)
 
 
 def _range_residuals(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -392,16 +393,24 @@ def _range_residuals(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> np.ndarr
 
     A LiDAR's noise lies along each return's ray, not along the plane normal. Point-to-plane distances would
     treat it as isotropic, and on a tilted board the noise then tilts the fitted plane: the plane's scatter
-    matrix gains sigma^2 u u^T off its normal axis, which turned into 0.02-0.03 degrees of extrinsic rotation on
+    matrix gains sigma^2 u u^T off its normal axis, which turned into 0.01-0.02 degrees of extrinsic rotation on
     the synthetic rig. The distance along the ray, (n . p + d) / (n . u), is the range error itself, whose
     likelihood is the one the noise has. The ray is taken through the LiDAR origin (the beam origins are ~3 cm
     off it, changing n . u by well under 1 % at calibration distances).
     """
     n_c = Tc[:3, 2]
     dist = apply(T, pts) @ n_c - n_c @ Tc[:3, 3]
-    n_l = T[:3, :3].T @ n_c
-    cos = (pts @ n_l) / np.maximum(np.linalg.norm(pts, axis=1), 1e-9)
-    return dist / np.copysign(np.maximum(np.abs(cos), MIN_INCIDENCE_COS), cos)
+    return dist / _clip_incidence(_unit_rays(pts) @ (T[:3, :3].T @ n_c))
+
+
+def _unit_rays(pts: np.ndarray) -> np.ndarray:
+    """(N, 3) unit directions from the LiDAR origin to its returns."""
+    return pts / np.maximum(np.linalg.norm(pts, axis=1), 1e-9)[:, None]
+
+
+def _clip_incidence(cos: np.ndarray) -> np.ndarray:
+    """cos(incidence) kept at least MIN_INCIDENCE_COS in magnitude, sign kept."""
+    return np.copysign(np.maximum(np.abs(cos), MIN_INCIDENCE_COS), cos)
 
 
 def _joint_refinement(cam, views, T_cb, start: ExtrinsicResult, cfg: ExtrinsicsConfig) -> ExtrinsicResult:
@@ -462,11 +471,11 @@ def _range_jacobian(T: np.ndarray, Tc: np.ndarray, pts: np.ndarray) -> tuple[np.
     n, t_c = Tc[:3, 2], Tc[:3, 3]
     Rp = pts @ T[:3, :3].T
     q = Rp + T[:3, 3]
-    g = (pts / np.maximum(np.linalg.norm(pts, axis=1), 1e-9)[:, None]) @ T[:3, :3].T  # rays, camera frame
+    g = _unit_rays(pts) @ T[:3, :3].T  # rays, camera frame
     s = (q - t_c) @ n
     c = g @ n
     clipped = np.abs(c) < MIN_INCIDENCE_COS
-    ce = np.copysign(np.maximum(np.abs(c), MIN_INCIDENCE_COS), c)[:, None]
+    ce = _clip_incidence(c)[:, None]
     ds_ext = np.concatenate([np.cross(Rp, n), np.broadcast_to(n, Rp.shape)], axis=1)
     ds_board = np.concatenate([np.cross(n, q - t_c), np.broadcast_to(-n, Rp.shape)], axis=1)
     dc_ext = np.concatenate([np.cross(g, n), np.zeros_like(g)], axis=1)

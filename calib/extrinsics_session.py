@@ -27,6 +27,7 @@ from limrsf.frames import LidarFrame
 from limrsf.session import open_session, read_frames_csv
 from limrsf.transforms import apply, invert
 
+
 @dataclass
 class SessionViews:
     views: list[BoardView]

@@ -25,10 +25,10 @@ MAX_RANGE_M = 6.0  # boards further away get too few rings to fit
 PLANE_THRESHOLD_M = 0.03  # RANSAC inlier distance (3 sigma of the OS0-32's range noise)
 RING_GAP_RAD = np.radians(2.9)  # OS0-32: 90 degrees over 32 rings
 CLUSTER_EPS_RING_GAPS = 1.5
+CLUSTER_EPS_MIN_M = 0.05
 COLUMN_GAP_RAD = 2 * np.pi / 1024  # 1024 columns; at 512 the radius below still spans two columns
 ISOLATION_COLUMN_GAPS = 4.0
 ISOLATION_MIN_NEIGHBOURS = 2  # fewer neighbours (itself not counted) within that radius: an isolated point
-CLUSTER_EPS_MIN_M = 0.05
 MIN_POINTS = 40
 MAX_PLANES = 12
 RANSAC_ITERATIONS = 300
@@ -161,20 +161,20 @@ def ransac_plane(points: np.ndarray, threshold_m: float, iterations: int, rng: n
     Ours rather than Open3D's `segment_plane`: that one runs its iterations on several threads and gives
     slightly different inlier sets from run to run even when seeded, which moved calibrations by 0.01 degrees.
     """
-    n = len(points)
-    if n < 3:
-        return np.arange(n)
-    tri = points[rng.integers(0, n, size=(iterations, 3))]
+    count = len(points)
+    if count < 3:
+        return np.arange(count)
+    tri = points[rng.integers(0, count, size=(iterations, 3))]
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(normals, axis=1)
     ok = norm > 1e-12
     if not ok.any():
-        return np.arange(n)
+        return np.arange(count)
     normals = normals[ok] / norm[ok, None]
     offsets = -np.einsum("ij,ij->i", normals, tri[ok, 0])
     # Hypotheses are scored on a sample of the points: a plane holding a share f of them holds about f of the
     # sample, and scoring is what costs.
-    sample = points if n <= RANSAC_SCORE_SAMPLE else points[rng.choice(n, RANSAC_SCORE_SAMPLE, replace=False)]
+    sample = points if count <= RANSAC_SCORE_SAMPLE else points[rng.choice(count, RANSAC_SCORE_SAMPLE, replace=False)]
     best, best_count = 0, -1
     for start in range(0, len(normals), 64):  # blocks of hypotheses bound the (N, 64) distance matrix
         d = np.abs(sample @ normals[start : start + 64].T + offsets[start : start + 64])
@@ -188,8 +188,8 @@ def ransac_plane(points: np.ndarray, threshold_m: float, iterations: int, rng: n
     for _ in range(3):
         if len(inl) < 3:
             break
-        n, d, _ = _fit_plane(points[inl])
-        inl = np.flatnonzero(np.abs(points @ n + d) < threshold_m)
+        normal, offset, _ = _fit_plane(points[inl])
+        inl = np.flatnonzero(np.abs(points @ normal + offset) < threshold_m)
     return inl
 
 

@@ -83,11 +83,15 @@ def calibrate_demo_session(session, out: Path, cfg: Config, show_progress: bool)
     from limrsf.calib.extrinsics_session import run_extrinsics
     from limrsf.calib.intrinsics import calibrate_images, write_outputs
     from limrsf.camera import read_camera_yaml
+    from limrsf.errors import LimrsfError
     from limrsf.rig import read_extrinsics_yaml
     from limrsf.session import read_frames_csv
     from limrsf.transforms import rotation_angle_deg
 
-    board = next(b for b in session.info["calibration"]["boards"] if b["spec"].startswith("charuco"))
+    boards = (session.info.get("calibration") or {}).get("boards") or []
+    board = next((b for b in boards if b["spec"].startswith("charuco")), None)
+    if board is None:
+        raise LimrsfError("session has no ChArUco calibration images to calibrate the camera from", session.root)
     images = [r.path for r in read_frames_csv(session.path(board["folder"]) / "frames.csv")]
     intr = calibrate_images(images, parse_board(board["spec"]), cfg=cfg.calib, show_progress=show_progress)
     camera_yaml, extrinsics_yaml = out / "camera.yaml", out / "extrinsics.yaml"
