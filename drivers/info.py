@@ -1,4 +1,4 @@
-"""`limrsf info`: what a pcap (+json), a ROS bag, a session folder or a PLY holds, as a flat dict."""
+"""`limrsf info`: what a pcap (+json), a ROS bag, a session folder, a PLY or a GLB holds, as a flat dict."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ class InfoReport(dict):
 
 
 def detect_kind(path: Path) -> str:
-    """'session', 'bag', 'pcap' or 'ply'; anything else is a LimrsfError."""
+    """'session', 'bag', 'pcap', 'ply' or 'glb'; anything else is a LimrsfError."""
     if path.is_dir():
         if (path / "session.yaml").is_file():
             return "session"
@@ -40,9 +40,9 @@ def detect_kind(path: Path) -> str:
         return "pcap"
     if suffix in BAG_SUFFIXES:
         return "bag"
-    if suffix == ".ply":
-        return "ply"
-    raise InputError("unknown kind of file (expected .pcap, .bag, .db3, .mcap, .ply or a session folder)", path)
+    if suffix in (".ply", ".glb"):
+        return suffix[1:]
+    raise InputError("unknown kind of file (expected .pcap, .bag, .db3, .mcap, .ply, .glb or a session folder)", path)
 
 
 def describe(path: str | Path, meta: str | Path | None = None, backend: str = "auto") -> InfoReport:
@@ -56,6 +56,10 @@ def describe(path: str | Path, meta: str | Path | None = None, backend: str = "a
     kind = detect_kind(p)
     if kind == "pcap":
         return InfoReport(describe_pcap(p, meta, backend))
+    if kind == "glb":  # the headset mesh: described by the server that sends it
+        from limrsf.mr_client.glb import describe_glb
+
+        return InfoReport(describe_glb(p))
     return InfoReport({"bag": describe_bag, "session": describe_session, "ply": describe_ply}[kind](p))
 
 

@@ -355,8 +355,8 @@ class MeshConfig(_Section):
     min_view_count: NonNegative = 1.0  # views: points near the vertex coloured by fewer camera frames (mean)
     blind_grow_m: NonNegative = 0.2  # the highlight grown by this margin around every blind vertex (fast mode)
     blind_share: Fraction = 0.25  # a simplified vertex is blind when this share of the surface it replaces is
-    # The headset's GLB (the paper's look, Sec. 4.3)
-    glb_alpha: Fraction = 0.7  # opacity of the mesh
+    # The hologram's look (paper Sec. 4.3), in the GLB and in what `limrsf serve` sends
+    glb_alpha: Fraction = 0.7  # opacity of the mesh ("rendered with transparent texture")
     glb_blind_alpha: Fraction = 0.5  # opacity of the red blind spots ("slightly more transparent")
 
     _rules = (
@@ -387,8 +387,6 @@ class ServeConfig(_Section):
     protocol: ServeProtocol = "ros1"  # as the Unity app's Robotics > ROS Settings (ROS2 = CDR)
     topic: RosName = "/limrsf/mesh"  # limrsf_msgs/ColoredMesh; visualization_msgs/Marker on <topic>_marker
     frame_id: str = "map"  # header frame of the published mesh (the map frame the mesh was built in)
-    mesh_alpha: Fraction = 0.7  # opacity of the hologram (paper Sec. 4.3: transparent) ...
-    blind_alpha: Fraction = 0.5  # ... and of its red blind-spot highlight: more transparent
     web_port: Annotated[int, Range(0, 65535)] = 0  # WebXR viewer (HTTP + WebSocket); 0: no viewer
     web_token: str = ""  # shared secret the viewer's URL must carry (?token=...); empty: none
     web_certfile: str = ""  # PEM certificate (and key below) to serve the viewer over HTTPS, as headsets need

@@ -1,9 +1,8 @@
-"""GLB (binary glTF 2.0) of the headset mesh: written and read with trimesh, described from its JSON chunk alone.
+"""GLB (binary glTF 2.0) of the headset mesh: read with trimesh, described from its JSON chunk alone. The writer
+is the mesh stage's (`limrsf.mesh.glb.encode_glb`: Y-up, linear COLOR_0, the paper's look), re-exported here.
 
 glTF is Y-up, right-handed, metres; our map frame is Z-up: (x, y, z) -> (x, z, -y), and back (x, y, z) -> (x, -z, y).
-COLOR_0 is linear RGB by the glTF spec; PLY colours are sRGB, so colours are converted on the way in and out.
-The material is unlit-friendly white with alphaMode BLEND and doubleSided, so the per-vertex alpha (the highlight
-more transparent) shows in any glTF viewer.
+COLOR_0 is linear RGB by the glTF spec; PLY colours are sRGB, so colours are converted back on the way in.
 """
 
 from __future__ import annotations
@@ -17,55 +16,12 @@ from typing import Any
 import numpy as np
 
 from limrsf.errors import InputError
+from limrsf.mesh.glb import LINEAR_TO_SRGB, R_GLTF_MAP, encode_glb
+
+__all__ = ["GLB_MAGIC", "describe_glb", "encode_glb", "glb_json", "read_glb"]
 
 GLB_MAGIC = 0x46546C67  # "glTF"
 JSON_CHUNK = 0x4E4F534A  # "JSON"
-ASSET_EXTRAS = {
-    "up_axis": "Y",
-    "source_frame": "limrsf map frame, Z-up; converted (x, y, z) -> (x, z, -y)",
-    "units": "m",
-    "color_space": "COLOR_0 linear (converted from sRGB)",
-}
-
-
-def _srgb_lut() -> tuple[np.ndarray, np.ndarray]:
-    s = np.arange(256) / 255.0
-    to_linear = np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4)
-    to_srgb = np.where(s <= 0.0031308, s * 12.92, 1.055 * s ** (1 / 2.4) - 0.055)
-    return np.round(to_linear * 255).astype(np.uint8), np.round(to_srgb * 255).astype(np.uint8)
-
-
-SRGB_TO_LINEAR, LINEAR_TO_SRGB = _srgb_lut()
-
-
-def zup_to_yup(p: np.ndarray) -> np.ndarray:
-    return np.stack([p[:, 0], p[:, 2], -p[:, 1]], axis=1)
-
-
-def yup_to_zup(p: np.ndarray) -> np.ndarray:
-    return np.stack([p[:, 0], -p[:, 2], p[:, 1]], axis=1)
-
-
-def encode_glb(positions: np.ndarray, triangles: np.ndarray, rgba: np.ndarray) -> bytes:
-    """GLB bytes of a mesh in our Z-up frame: positions (N, 3) m, triangles (F, 3), rgba (N, 4) uint8 sRGB + alpha."""
-    import trimesh
-    from trimesh.exchange.gltf import export_glb
-
-    colors = rgba.copy()
-    colors[:, :3] = SRGB_TO_LINEAR[rgba[:, :3]]
-    mesh = trimesh.Trimesh(vertices=zup_to_yup(positions.astype(np.float64)), faces=triangles, vertex_colors=colors,
-                           process=False, validate=False)
-
-    def finish(tree: dict) -> None:
-        tree["materials"] = [{"name": "limrsf_hologram", "alphaMode": "BLEND", "doubleSided": True,
-                              "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
-                                                       "roughnessFactor": 1.0}}]
-        for m in tree["meshes"]:
-            for prim in m["primitives"]:
-                prim["material"] = 0
-        tree["asset"]["extras"] = ASSET_EXTRAS
-
-    return export_glb(trimesh.Scene(mesh), include_normals=False, tree_postprocessor=finish)
 
 
 def _vertex_colors(mesh) -> np.ndarray | None:
@@ -106,7 +62,7 @@ def read_glb(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | Non
     if all(c is not None for c in parts):
         colors = np.concatenate(parts)
         colors[:, :3] = LINEAR_TO_SRGB[colors[:, :3]]
-    return yup_to_zup(positions).astype(np.float32), triangles.astype(np.uint32), colors
+    return (positions @ R_GLTF_MAP).astype(np.float32), triangles.astype(np.uint32), colors
 
 
 def glb_json(path: str | Path) -> dict[str, Any]:

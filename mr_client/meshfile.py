@@ -2,7 +2,7 @@
 
 The look (paper Sec. 4.3): "the entire mesh is rendered with transparent texture, while the highlighted areas are
 made slightly more transparent", the highlight in red. Blind vertices (PLY property `blind` != 0) become red with
-opacity `blind_alpha`, the others keep their colour with opacity `mesh_alpha`. A mesh without `blind` is served
+opacity `mesh.glb_blind_alpha`, the others keep their colour with opacity `mesh.glb_alpha` (config). A mesh without `blind` is served
 without highlight (its own colours, grey where it has none) and says so in its warnings.
 """
 
@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from limrsf.errors import InputError, LimrsfError
+from limrsf.mesh.glb import paper_look
 from limrsf.mr_client.glb import GLB_MAGIC, read_glb
 from limrsf.ply import read_ply
 
-HIGHLIGHT_RGB = np.array([255, 0, 0], np.uint8)  # blind spots in red (paper Sec. 3.2, Fig. 3.2)
 GREY = 128  # a mesh without colours (as limrsf.mesh and fusion.uncolored_gray)
 HEADSET_VERTICES = 100_000  # paper Sec. 4.3: past ~10,000 vertices the HoloLens 2 app may not load the mesh
 
@@ -33,21 +33,6 @@ class ServedMesh:
     blind: int | None  # blind vertices, None when the file has no `blind` property
     glb: bytes | None  # the GLB beside a PLY (the mesh stage's `mesh_simplified.glb`), served as is to the viewer
     warnings: tuple[str, ...] = ()
-
-
-def paper_look(rgb: np.ndarray, blind: np.ndarray | None, mesh_alpha: float, blind_alpha: float,
-               alpha: np.ndarray | None = None) -> np.ndarray:
-    """(N, 4) uint8 RGBA: blind vertices red at `blind_alpha`, others their colour at `mesh_alpha` (fractions).
-
-    Without `blind`, the file's own `alpha` (N,) is kept where it has one.
-    """
-    rgba = np.empty((len(rgb), 4), np.uint8)
-    rgba[:, :3] = rgb
-    rgba[:, 3] = round(mesh_alpha * 255) if alpha is None or blind is not None else alpha
-    if blind is not None:
-        rgba[blind, :3] = HIGHLIGHT_RGB
-        rgba[blind, 3] = round(blind_alpha * 255)
-    return rgba
 
 
 def _unit_colors(cols: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarray | None:

@@ -124,7 +124,8 @@ class ServeSession:
         self.opts = resolve_options(cfg, host, port, protocol, topic, web_port, watch)
         s = self.opts.serve
         self.path = Path(mesh_path)
-        self.mesh = read_mesh(self.path, s.mesh_alpha, s.blind_alpha)  # bad input fails before anything binds
+        self.look = (cfg.mesh.glb_alpha, cfg.mesh.glb_blind_alpha)  # the mesh stage's look, one place to set it
+        self.mesh = read_mesh(self.path, *self.look)  # bad input fails before anything binds
         self.tls = None
         if self.opts.web_port is not None:
             from limrsf.mr_client.web import load_static, ssl_context
@@ -170,7 +171,7 @@ class ServeSession:
 
     async def publish_file(self, path: str | Path) -> int:
         s = self.opts.serve
-        mesh = await asyncio.to_thread(read_mesh, path, s.mesh_alpha, s.blind_alpha)
+        mesh = await asyncio.to_thread(read_mesh, path, *self.look)
         return await self.publish(mesh)
 
     async def _watch(self) -> None:
@@ -188,7 +189,7 @@ class ServeSession:
                 continue
             last, pending = sig, None
             try:
-                mesh = await asyncio.to_thread(read_mesh, self.path, s.mesh_alpha, s.blind_alpha)
+                mesh = await asyncio.to_thread(read_mesh, self.path, *self.look)
             except LimrsfError as exc:
                 self.rejected_updates += 1
                 log.warning("%s; kept the last good mesh (version %d)", exc, self.tcp.stats.published)
@@ -210,7 +211,7 @@ class ServeSession:
             if o.web_port is not None:
                 from limrsf.mr_client.web import WebViewer
 
-                self.web = WebViewer(s.web_token, s.mesh_alpha, self.tls, s.max_clients)
+                self.web = WebViewer(s.web_token, self.look[0], self.tls, s.max_clients)
                 wport = await self.web.start(s.host, o.web_port)
                 shown = "localhost" if s.host in ("127.0.0.1", "::1") else (s.host if not all_interfaces(s.host)
                                                                             else "THIS-HOST")

@@ -300,7 +300,7 @@ def test_glb_is_y_up_semi_transparent_and_says_so():
     np.testing.assert_allclose(R_GLTF_MAP @ [0, 0, 1], [0, 1, 0])
     _, rgba = _glb_attribute(data, "COLOR_0")
     np.testing.assert_array_equal(rgba[0], [255, 0, 0, 128])  # blind: red, more transparent
-    np.testing.assert_array_equal(rgba[1], [100, 100, 100, 178])
+    np.testing.assert_array_equal(rgba[1], [32, 32, 32, 178])  # COLOR_0 is linear: sRGB 100 is 32 (alpha kept)
 
 
 # ---- the pipeline on the small room ----------------------------------------------------------------------------

@@ -57,3 +57,23 @@ def test_serve_command_port_in_use_is_one_line(tmp_path: Path):
     r = subprocess.run([sys.executable, "-m", "limrsf", "serve", str(bad), "--duration", "1"], capture_output=True,
                        text=True, cwd=tmp_path, timeout=60)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr, r.stderr
+
+
+def test_info_describes_the_headset_glb(tmp_path: Path):
+    import json
+
+    from limrsf.mesh.glb import encode_glb
+
+    m = read_mesh(write_grid_mesh(tmp_path / "m.ply", 12, seed=4), 0.7, 0.5)
+    (tmp_path / "m.glb").write_bytes(encode_glb(m.positions, m.triangles, m.rgba))
+    r = subprocess.run([sys.executable, "-m", "limrsf", "info", "m.glb", "--json", "info.json"], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 0, r.stderr
+    info = json.loads((tmp_path / "info.json").read_text())
+    assert (info["kind"], info["points"], info["triangles"]) == ("glb", len(m.positions), len(m.triangles))
+    assert info["up_axis"] == "Y" and info["materials"] == ["BLEND"] and "COLOR_0" in info["properties"]
+    assert "kind: glb" in r.stdout
+    (tmp_path / "bad.glb").write_bytes(b"glTF\x01\x00")
+    r = subprocess.run([sys.executable, "-m", "limrsf", "info", "bad.glb"], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "bad.glb" in r.stderr, r.stderr

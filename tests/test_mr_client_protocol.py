@@ -18,7 +18,8 @@ from limrsf.mr_client import protocol as P
 from limrsf.mr_client.fake_unity import unity_command
 from limrsf.mr_client.framing import KEEPALIVE, FrameError, FrameParser, encode_frame
 from limrsf.mr_client.glb import describe_glb, encode_glb, glb_json, read_glb
-from limrsf.mr_client.meshfile import GREY, HIGHLIGHT_RGB, read_mesh
+from limrsf.mesh.glb import BLIND_RGB as HIGHLIGHT_RGB
+from limrsf.mr_client.meshfile import GREY, read_mesh
 from limrsf.mr_client.messages import (ColoredMesh, Header, decode_colored_mesh, decode_marker, encode_colored_mesh,
                                        encode_marker)
 from limrsf.mr_client.outbox import Outbox
@@ -275,7 +276,7 @@ def test_mesh_look_blind_red_and_more_transparent(tmp_path):
     assert m.blind == blind.sum() > 0 and not m.warnings
     assert np.array_equal(m.rgba[blind, :3], np.broadcast_to(HIGHLIGHT_RGB, (blind.sum(), 3)))
     assert set(m.rgba[blind, 3]) == {89} and set(m.rgba[~blind, 3]) == {153}  # round(0.35 * 255), round(0.6 * 255)
-    assert HIGHLIGHT_RGB.tolist() == [255, 0, 0]
+    assert list(HIGHLIGHT_RGB) == [255, 0, 0]
     rgb = np.stack([vertices["red"], vertices["green"], vertices["blue"]], 1)
     assert np.array_equal(m.rgba[~blind, :3], rgb[~blind])
 

@@ -40,10 +40,10 @@ def _expected(path):
     vertices, triangles = grid_mesh(40, seed=5)
     pos = np.stack([vertices["x"], vertices["y"], vertices["z"]], 1).astype(np.float32)
     blind = vertices["blind"] == 1
-    s = Config().serve
-    alpha = np.full(len(pos), round(s.mesh_alpha * 255))
+    s = Config().mesh
+    alpha = np.full(len(pos), round(s.glb_alpha * 255))
     rgba = np.stack([vertices["red"], vertices["green"], vertices["blue"], alpha], 1).astype(np.uint8)
-    rgba[blind] = (255, 0, 0, round(s.blind_alpha * 255))
+    rgba[blind] = (255, 0, 0, round(s.glb_blind_alpha * 255))
     return pos, triangles, rgba
 
 
