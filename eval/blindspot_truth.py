@@ -141,24 +141,39 @@ def score_blind_vertices(vertices: np.ndarray, blind: np.ndarray, truth: BlindSp
                          radius_m: float = TRUTH_RADIUS_M) -> BlindSpotScore:
     """Score a mesh's blind vertices (`vertices` (V, 3) map frame, metres; `blind` (V,) bool) by the rule of the
     module docstring."""
-    pts = np.asarray(vertices, np.float64)[np.asarray(blind, bool)]
-    n_elem = len(truth.element_area_m2)
-    flagged = np.zeros(n_elem, bool)
-    near_any = np.zeros(len(pts), bool)
-    near_blind = np.zeros(len(pts), bool)
+    return score_flag_sets(vertices, [blind], truth, radius_m)[0]
+
+
+def score_flag_sets(points: np.ndarray, flag_sets: list[np.ndarray], truth: BlindSpotTruth,
+                    radius_m: float = TRUTH_RADIUS_M) -> list[BlindSpotScore]:
+    """`score_blind_vertices` of several (N,) bool flag sets over the same (N, 3) points (a sweep, or the sets of
+    Eq. 12-13 of a cloud): the point-to-element pairs are found once, for the union of the sets."""
+    masks = [np.asarray(f, bool) for f in flag_sets]
+    union = np.flatnonzero(np.logical_or.reduce(masks)) if masks else np.zeros(0, np.int64)
+    pts = np.asarray(points, np.float64)[union]
+    pairs_i, pairs_e = [], []
     if len(pts) and len(truth.triangles):
         for i, f in _near_pairs(pts, truth, radius_m):
-            e = truth.face_element[f]
-            flagged[e] = True
-            near_any[i] = True
-            near_blind[i[truth.element_blind[e]]] = True
+            pairs_i.append(i)
+            pairs_e.append(truth.face_element[f])
+    pi = np.concatenate(pairs_i) if pairs_i else np.zeros(0, np.int64)
+    pe = np.concatenate(pairs_e) if pairs_e else np.zeros(0, np.int64)
+    near_any = np.zeros(len(pts), bool)
+    near_any[pi] = True
+    near_blind = np.zeros(len(pts), bool)
+    near_blind[pi[truth.element_blind[pe]]] = True
     blind_area = truth.blind_area_m2
-    flagged_area = float(truth.element_area_m2[flagged & truth.element_blind].sum())
-    precision = _ratio(int(near_blind.sum()), int(near_any.sum()))
-    recall = _ratio(flagged_area, blind_area)
-    f1 = _ratio(2 * precision * recall, precision + recall)
-    return BlindSpotScore(precision, recall, f1, len(pts), int(near_any.sum()), int(near_blind.sum()),
-                          blind_area, flagged_area, float(radius_m))
+    out = []
+    for m in masks:
+        chosen = m[union]  # this set's points among the union's
+        flagged = np.zeros(len(truth.element_area_m2), bool)
+        flagged[pe[chosen[pi]]] = True
+        flagged_area = float(truth.element_area_m2[flagged & truth.element_blind].sum())
+        n_any, n_blind = int(near_any[chosen].sum()), int(near_blind[chosen].sum())
+        precision, recall = _ratio(n_blind, n_any), _ratio(flagged_area, blind_area)
+        out.append(BlindSpotScore(precision, recall, _ratio(2 * precision * recall, precision + recall),
+                                  int(chosen.sum()), n_any, n_blind, blind_area, flagged_area, float(radius_m)))
+    return out
 
 
 def _ratio(num: float, den: float) -> float:

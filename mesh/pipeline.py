@@ -29,7 +29,7 @@ import numpy as np
 
 from limrsf import __version__
 from limrsf.config import Config, MeshConfig, config_to_dict
-from limrsf.errors import MeshError, OutputError, naming
+from limrsf.errors import ConfigError, MeshError, OutputError, naming
 from limrsf.fileio import write_text
 from limrsf.mesh.blindspots import RULES, combine, estimate_blind_spots, grow, parse_rules, support_distance
 from limrsf.mesh.glb import highlight_colors, write_glb
@@ -245,7 +245,7 @@ def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None
     m = cfg.mesh
     target = int(target_vertices if target_vertices is not None else m.target_vertices)
     if target < 4:
-        raise MeshError(f"a vertex target of {target} makes no mesh: give at least 4")
+        raise ConfigError(f"target vertices {target}: must be at least 4")
     cloud_path, out = Path(cloud), Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputError("exists and is not a folder", out)

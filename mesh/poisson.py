@@ -22,19 +22,23 @@ from limrsf.errors import MeshError
 from limrsf.mesh.outliers import to_open3d
 from limrsf.mesh.types import Cloud, Mesh
 
-# Peak resident memory of Open3D 0.20's Poisson, in GB: base + per_mpoint * (points / 1e6) * (r / 300)^exponent,
-# r = 2^depth / (scale * extent) the finest cells per metre. Fitted to measured peaks on limrsf's colourised
-# rooms (0.25 M points at depths 8-11, 0.76 M at 11 and 13, 2 M at 13; bench/bench_mesh.py prints estimate and
-# measurement side by side): within about 40 % of them, which is what a guard against 2x too much needs.
-_MEM_BASE_GB = 0.5
-_MEM_PER_MPOINT_GB = 3.0
-_MEM_EXPONENT = 0.7
+# Peak resident memory of a process running Open3D 0.20's Poisson, in GB:
+#   base + per * (points / 1e6)^a * (r / 300)^b,  r = 2^depth / (scale * extent), the finest cells per metre.
+# Least-squares fit (in log) to ten measured peaks: limrsf's colourised rooms at 0.25 M points and depths 8-11,
+# the lab at 0.37, 0.92 and 2.2 M points and depth 13 (bench/bench_mesh.py prints estimate and measurement),
+# and issue 10's 0.76 M (depths 11, 13) and 2 M (13). Estimate / measured peak 0.6 to 1.2 (0.6 where the base
+# dominates, 0.84 M points at depth 9; 0.8 on the lab's 0.37 and 0.92 M at depth 13, whose measured peak is the
+# whole run's): a guard that refuses a run 2x too big, not a prediction.
+_MEM_BASE_GB = 0.55
+_MEM_PER_GB = 2.0
+_MEM_POINTS_EXP = 0.68
+_MEM_CELLS_EXP = 1.29
 
 
 def estimate_poisson_memory_gb(n_points: int, depth: int, extent_m: float, scale: float = 1.1) -> float:
     """Estimated peak memory (GB) of a Poisson run on `n_points` oriented points spanning `extent_m` at `depth`."""
     cells_per_m = 2.0**depth / max(scale * extent_m, 1e-9)
-    return _MEM_BASE_GB + _MEM_PER_MPOINT_GB * n_points / 1e6 * (cells_per_m / 300.0) ** _MEM_EXPONENT
+    return _MEM_BASE_GB + _MEM_PER_GB * (n_points / 1e6) ** _MEM_POINTS_EXP * (cells_per_m / 300.0) ** _MEM_CELLS_EXP
 
 
 def available_memory_gb() -> float:

@@ -7,7 +7,7 @@ import pytest
 
 from limrsf.errors import InputError
 from limrsf.eval.blindspot_truth import (
-    BlindSpotTruth, point_triangle_distance, read_blindspot_truth, score_blind_vertices,
+    BlindSpotTruth, point_triangle_distance, read_blindspot_truth, score_blind_vertices, score_flag_sets,
 )
 from limrsf.ply import read_ply
 
@@ -95,6 +95,17 @@ def test_many_vertices_are_scored_in_batches():
     v[-1] = [100.05, 0.05, 0.0]  # the last batch holds the only hit
     s = score_blind_vertices(v, np.ones(len(v), bool), truth)
     assert s.recall == pytest.approx(0.5) and s.blind_vertices_near_blind == 1
+
+
+def test_flag_sets_score_as_each_set_alone():
+    # Overlapping sets over the same points, one empty: each must score exactly as alone, not as the union.
+    truth = truth_of([(0.0, 0.0, 0.1, True), (5.0, 0.0, 0.1, False), (10.0, 0.0, 0.2, True)])
+    v = np.array([[0.05, 0.05, 0.1], [5.05, 0.05, 0.0], [10.1, 0.1, 0.0], [2.5, 0.0, 3.0]])
+    sets = [np.array([True, False, False, False]), np.array([True, True, False, True]),
+            np.array([False, True, True, False]), np.zeros(4, bool)]
+    got = score_flag_sets(v, sets, truth)
+    assert got == [score_blind_vertices(v, s, truth) for s in sets]
+    assert [g.recall for g in got] == [pytest.approx(0.2), pytest.approx(0.2), pytest.approx(0.8), 0.0]
 
 
 def test_session_truth_scores_its_own_blind_samples(small_session):

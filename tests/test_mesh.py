@@ -135,7 +135,7 @@ def test_statistical_outlier_removal_drops_far_points():
     far = np.array([[0.5, 0.5, 0.5], [2.0, 2.0, 0.0], [0.5, -1.0, 0.3]])
     kept, removed = remove_statistical_outlier(Cloud(np.vstack([plane, far])), 20, 2.0)
     assert not np.isin(far[:, 0] * 10 + far[:, 2], kept.points[:, 0] * 10 + kept.points[:, 2]).any()
-    assert removed < 40  # the plane stays (Eq. 2 removes ~2 % of a Gaussian's tail at most)
+    assert removed == 3 and len(kept) == 2000  # measured: the plane stays whole
 
 
 # ---- normals ---------------------------------------------------------------------------------------------------
@@ -146,9 +146,34 @@ def test_trajectory_orients_the_rooms_normals(room_cloud, small_session):
     traj = read_tum(small_session / "gt" / "trajectory.tum")
     oriented = orient_normals_towards_trajectory(c.points, n, traj.poses[:, :3, 3])
     agree = np.mean(np.einsum("ij,ij->i", oriented, scene_normals(small_session, c.points)) > 0)
-    # Measured 0.998 (seed 101); nearest-position votes without the occlusion test or the de-duplicated path
-    # give 0.978-0.984 (the pillar's far faces).
+    # Measured 0.997 (seed 101); without the occlusion test, 0.984 (the pillar's far faces inside out).
     assert agree > 0.99
+
+
+def test_repeated_loops_do_not_crowd_out_the_votes():
+    # A 0.5 m pillar walked around four times, the loop's west leg 0.8 m from it: the east face's nearest stretch of
+    # path (one per loop) lies behind the pillar. One vote per 0.5 m cell of path lets the legs that see the east
+    # face vote too (with every sample, the 24 votes all come from the west leg and the east face turns inwards).
+    rng = np.random.default_rng(5)
+    s = np.arange(-0.24, 0.25, 0.02)
+    z = np.arange(0.0, 2.0, 0.05)
+    faces = []
+    for axis, sign in ((0, 1), (0, -1), (1, 1), (1, -1)):
+        u, h = np.meshgrid(s, z, indexing="ij")
+        p = np.zeros((u.size, 3))
+        p[:, axis], p[:, 1 - axis], p[:, 2] = 0.25 * sign, u.ravel(), h.ravel()
+        n = np.zeros_like(p)
+        n[:, axis] = sign
+        faces.append((p, n))
+    points = np.concatenate([f[0] for f in faces])
+    outward = np.concatenate([f[1] for f in faces])
+    unoriented = outward * rng.choice([-1.0, 1.0], (len(points), 1))
+    corners = np.array([[-1.05, -2.0], [3.0, -2.0], [3.0, 2.0], [-1.05, 2.0], [-1.05, -2.0]])
+    loop = np.concatenate([np.linspace(corners[k], corners[k + 1], 200, endpoint=False) for k in range(4)])
+    path = np.c_[np.tile(loop, (4, 1)), np.full(4 * len(loop), 1.0)]
+    oriented = orient_normals_towards_trajectory(points, unoriented, path)
+    # Measured 0.996 (a few points at the edges of the west face); every path sample voting: 0.74.
+    assert np.mean(np.einsum("ij,ij->i", oriented, outward) > 0) > 0.98
 
 
 def test_free_space_orients_the_rooms_normals(room_cloud, small_session):
@@ -188,7 +213,7 @@ def test_fast_depth_follows_the_extent():
 def test_poisson_that_would_not_fit_is_refused():
     with pytest.raises(MeshError) as err:
         check_memory(2_000_000, 13, 12.2, 1.1, max_memory_gb=4.0)
-    assert str(err.value) == ("Poisson depth 13 on 2,000,000 points needs about 10.4 GB, only 4.0 GB allowed "
+    assert str(err.value) == ("Poisson depth 13 on 2,000,000 points needs about 8.6 GB, only 4.0 GB allowed "
                               "(mesh.max_memory_gb): use fast mode (no --paper) or a lower mesh.poisson_depth")
 
 
@@ -256,6 +281,20 @@ def test_simplify_hits_the_vertex_target(simplifier):
     v, t = simplify_to_vertices(mesh, 1000, 0.02, simplifier)
     assert abs(len(v) - 1000) <= 20
     assert np.all(np.abs(np.linalg.norm(v, axis=1) - 1.0) < 0.02)
+
+
+def test_a_simplified_vertex_is_blind_by_the_share_of_its_area():
+    full = grid_mesh(40, 2.0)  # 5 cm grid on [0, 2]^2
+    x, y = full.vertices[:, 0], full.vertices[:, 1]
+    # One simplified vertex per 0.5 m cell, at its centre: the full vertices nearest it are its cell.
+    c = np.arange(0.25, 2.0, 0.5)
+    cx, cy = np.meshgrid(c, c, indexing="ij")
+    coarse = np.c_[cx.ravel(), cy.ravel(), np.zeros(cx.size)]
+    # Blind: the east 40 % of cell (0.25, 0.25) (its centre vertex not among them), the east 10 % of (1.25, 0.25)
+    blind = ((x > 0.31) & (x < 0.5) & (y < 0.5)) | ((x > 1.45) & (x < 1.5) & (y < 0.5))
+    s = transfer_attributes(full.with_properties(blind=blind), coarse, np.zeros((0, 3), np.int64), 0.25)
+    flagged = {tuple(v[:2]) for v in s.vertices[s.properties["blind"]]}
+    assert flagged == {(0.25, 0.25)}  # 40 % >= 0.25; 10 % < 0.25; by the nearest full vertex neither
 
 
 def test_labels_and_colours_are_carried_by_area():
@@ -332,7 +371,7 @@ def test_fast_mode_finds_the_true_blind_spots(fast_run, small_session):
     m = read_mesh_ply(out / "mesh_simplified.ply")
     s = score_blind_vertices(m.vertices, m.properties["blind"] > 0, truth)
     # Measured on seed 101 (6 s walk, 22 % of the surface blind): P 0.97, R 0.56, F1 0.71. Blind from the
-    # paper's density rule alone scores F1 0.13; labels carried to the nearest simplified vertex only, 0.64.
+    # paper's density rule alone: P 1.0, R 0.05.
     assert s.precision > 0.9 and s.recall > 0.5 and s.f1 > 0.67
 
 
