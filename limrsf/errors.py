@@ -65,6 +65,10 @@ class MeshError(LimrsfError):
     """Meshing a cloud: no usable points, too few for the chosen parameters, or Poisson out of memory."""
 
 
+class EvalError(LimrsfError):
+    """Evaluating outputs: cloud and mesh that do not overlap, images that cannot be compared, another session's truth."""
+
+
 class ServeError(LimrsfError):
     """Serving the mesh to headsets: a port in use or not ours to bind, a viewer certificate that will not load."""
 
