@@ -483,6 +483,18 @@ class FusionConfig(_Section):
 
 
 @dataclass(frozen=True)
+class LiveConfig(_Section):
+    """`limrsf live`: the map meshed, highlighted and served while scanning (fusion, mesh and serve sections apply)."""
+
+    update_period_s: Positive = 2.0  # a new mesh this often at most (one at a time: a slower mesh delays the next)
+    queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
+    blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
+    blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions
+    min_region_m2: NonNegative = 0.05  # blind regions smaller than this are not reported
+    status_interval_s: Positive = 1.0  # status line refresh
+
+
+@dataclass(frozen=True)
 class Config:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -494,6 +506,7 @@ class Config:
     calib: CalibConfig = field(default_factory=CalibConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
 
 
 @functools.cache

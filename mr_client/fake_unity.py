@@ -26,9 +26,10 @@ import numpy as np
 
 from limrsf.mr_client import protocol as P
 from limrsf.mr_client.framing import KEEPALIVE, Frame, FrameParser
-from limrsf.mr_client.messages import COLORED_MESH, MARKER, ColoredMesh, decode_colored_mesh, decode_marker
+from limrsf.mr_client.messages import (COLORED_MESH, MARKER, STRING, ColoredMesh, decode_colored_mesh, decode_marker,
+                                       decode_string)
 
-DECODERS = {COLORED_MESH: decode_colored_mesh, MARKER: decode_marker}
+DECODERS = {COLORED_MESH: decode_colored_mesh, MARKER: decode_marker, STRING: decode_string}
 
 
 def unity_string(text: str, ros2: bool) -> bytes:

@@ -21,6 +21,7 @@ from limrsf.mr_client.serialization import DecodeError, Reader, Writer
 
 COLORED_MESH = "limrsf_msgs/ColoredMesh"
 MARKER = "visualization_msgs/Marker"
+STRING = "std_msgs/String"  # side topics such as the live loop's /limrsf/blind_regions (JSON text)
 TRIANGLE_LIST = 11
 ADD = 0
 
@@ -126,3 +127,14 @@ def decode_marker(payload: bytes, ros2: bool) -> dict:
     return {"header": header, "ns": ns, "id": marker_id, "type": mtype, "action": action, "pose": pose,
             "scale": scale, "color": color, "lifetime": lifetime, "frame_locked": frame_locked, "points": points,
             "colors": colors, "text": text, "mesh_resource": mesh_resource, "mesh_use_embedded_materials": embedded}
+
+
+def encode_string(text: str, ros2: bool) -> bytes:
+    """A std_msgs/String payload (`string data`)."""
+    w = Writer(ros2)
+    w.string(text)
+    return w.getvalue()
+
+
+def decode_string(payload: bytes, ros2: bool) -> str:
+    return Reader(payload, ros2).string()

@@ -120,8 +120,10 @@ class ServeSession:
 
     def __init__(self, mesh_path: str | Path, cfg: Config, host: str | None = None, port: int | None = None,
                  protocol: str | None = None, topic: str | None = None, web_port: int | None = None,
-                 watch: bool = False) -> None:
+                 watch: bool = False, stamp_ns: int | None = None) -> None:
+        """`stamp_ns`: the header stamp of the file's first publication (None: the time it is published)."""
         self.opts = resolve_options(cfg, host, port, protocol, topic, web_port, watch)
+        self.first_stamp_ns = stamp_ns
         s = self.opts.serve
         self.path = Path(mesh_path)
         self.look = (cfg.mesh.glb_alpha, cfg.mesh.glb_blind_alpha)  # the mesh stage's look, one place to set it
@@ -155,12 +157,13 @@ class ServeSession:
             self.loop.call_soon_threadsafe(self._stop.set)
 
     # ---- on the loop --------------------------------------------------------------------------------------------
-    async def publish(self, mesh: ServedMesh | None = None) -> int:
-        """Publish `mesh` (or the current one again) as a new version to TCP clients, then to the viewer."""
+    async def publish(self, mesh: ServedMesh | None = None, stamp_ns: int | None = None) -> int:
+        """Publish `mesh` (or the current one again) as a new version to TCP clients, then to the viewer; its header
+        stamped `stamp_ns` (default now)."""
         async with self._publish_lock:
             self.mesh = mesh or self.mesh
             m = self.mesh
-            version = self.tcp.publish(m, self.opts.serve.frame_id)
+            version = self.tcp.publish(m, self.opts.serve.frame_id, stamp_ns)
             if self.web is not None:
                 glb = m.glb if m.glb is not None else await asyncio.to_thread(encode_glb, m.positions, m.triangles,
                                                                                  m.rgba)
@@ -217,7 +220,7 @@ class ServeSession:
                                                                             else "THIS-HOST")
                 web_url = f"{'https' if self.tls else 'http'}://{shown}:{wport}/" + (
                     f"?token={s.web_token}" if s.web_token else "")
-            await self.publish()
+            await self.publish(stamp_ns=self.first_stamp_ns)
             m = self.mesh
             self.info = ServeInfo(s.host, port, s.protocol, s.topic, f"{s.topic}_marker", web_url, str(self.path),
                                   len(m.positions), len(m.triangles), m.blind, o.watch,
@@ -316,6 +319,17 @@ class BackgroundServer:
 
     def publish_file(self, path: str | Path) -> int:
         return self.session.call(lambda: self.session.publish_file(path))
+
+    def publish_mesh(self, mesh: ServedMesh, stamp_ns: int | None = None) -> int:
+        """`mesh` as a new version stamped `stamp_ns` (default now); its version number."""
+        return self.session.call(lambda: self.session.publish(mesh, stamp_ns))
+
+    def publish_string(self, topic: str, text: str) -> None:
+        """`text` on the side topic `topic` (std_msgs/String), e.g. the live loop's blind regions."""
+        async def send() -> None:
+            self.session.tcp.publish_string(topic, text)
+
+        self.session.call(send)
 
     def stats(self) -> dict[str, Any]:
         """The TCP server's counters and clients, read on its loop."""

@@ -31,7 +31,8 @@ from limrsf.errors import ServeError
 from limrsf.mr_client import protocol as P
 from limrsf.mr_client.framing import FrameError, FrameParser, encode_frame
 from limrsf.mr_client.meshfile import ServedMesh
-from limrsf.mr_client.messages import COLORED_MESH, MARKER, ColoredMesh, Header, encode_colored_mesh, encode_marker
+from limrsf.mr_client.messages import (COLORED_MESH, MARKER, ColoredMesh, Header, encode_colored_mesh, encode_marker,
+                                       encode_string)
 from limrsf.mr_client.outbox import Outbox
 
 log = logging.getLogger("limrsf.mr_client")
@@ -97,6 +98,7 @@ class MeshServer:
         self.topics = {topic: COLORED_MESH, f"{topic}_marker": MARKER}
         self.max_frame_bytes = int(cfg.max_frame_mib * 2**20)
         self.latest: _Latest | None = None
+        self.latest_text: dict[str, bytes] = {}  # side topic -> its newest std_msgs/String frame (publish_string)
         self.stats = ServerStats()
         self._clients: set[_Client] = set()
         self._remembered: dict[str, tuple[dict[str, str], float]] = {}
@@ -122,16 +124,26 @@ class MeshServer:
         if self._server is not None:
             await self._server.wait_closed()
 
-    def publish(self, mesh: ServedMesh, frame_id: str) -> int:
-        """Make `mesh` the latest version (stamped now) and queue it for every subscriber; its version number."""
+    def publish(self, mesh: ServedMesh, frame_id: str, stamp_ns: int | None = None) -> int:
+        """Make `mesh` the latest version (stamped `stamp_ns`, default now) and queue it for every subscriber; its
+        version number."""
         version = self.stats.published + 1
-        header = Header(time.time_ns(), frame_id, version)
+        header = Header(time.time_ns() if stamp_ns is None else int(stamp_ns), frame_id, version)
         msg = ColoredMesh(header, mesh.positions, mesh.triangles, mesh.rgba)
         self.latest = _Latest(msg, version, self.ros2, self.topics)
         self.stats.published = version
         for client in list(self._clients):
             client.offer_latest()
         return version
+
+    def publish_string(self, topic: str, text: str) -> None:
+        """Send `text` as a std_msgs/String on the side topic `topic` to its subscribers (the newest replaces one
+        still waiting), and to whoever subscribes later."""
+        frame = encode_frame(topic, encode_string(text, self.ros2))
+        self.latest_text[topic] = frame
+        for client in list(self._clients):
+            if topic in client.subs:
+                client.outbox.put(frame, len(frame), key=topic)
 
     def _remember(self, client: _Client) -> None:
         subs = {t: n for t, n in client.subs.items() if t in self.topics}
@@ -323,3 +335,7 @@ class _Client:
         self.mismatched.discard(topic)
         self.subs[topic] = message_name
         self.offer_latest([topic])
+        if topic in self.server.latest_text and self.sent.get(topic) is None:
+            self.sent[topic] = 0
+            frame = self.server.latest_text[topic]
+            self.outbox.put(frame, len(frame), key=topic)

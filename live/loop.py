@@ -1,0 +1,386 @@
+"""`limrsf live --replay`: the map, its blind spots and the headset's mesh updated while the frames come.
+
+Two threads besides the frame reader (`FrameFeed`):
+- the loop (the caller's thread): takes each frame from the bounded queue, registers it (kiss-icp, plain: one
+  pass, `fusion.odometry.Odometry`), then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with
+  the trajectory so far); the voxels' return counts are the coverage map (`point_count` in colored.ply);
+- the mesher: every `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh
+  stage (`mesh_cloud`, fast mode, whole map), and the simplified mesh is published through the `limrsf serve`
+  server with header stamp = the sensor time of the newest LiDAR frame in it; the largest blind regions go to
+  the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String).
+
+Latency of a frame: from its release by the sensor (the replay clock) to the publication of the first mesh that
+holds it (to the mesh being ready when not serving). On stop (end of replay, --duration, Ctrl-C) the loop meshes
+what came since the last update (not after Ctrl-C: it waits for the running mesh only) and writes LIVE_OUTPUTS.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from limrsf import __version__
+from limrsf.config import Config
+from limrsf.errors import FusionError, LimrsfError
+from limrsf.fileio import write_text
+from limrsf.live.feed import Arrival, FrameFeed
+from limrsf.live.guidance import BlindRegion, blind_regions
+from limrsf.trajectory import Trajectory
+
+LIVE_OUTPUTS = ("colored.ply", "poses.tum", "mesh", "live_report.json")
+WORK_FOLDER = ".live-updates"  # inside --out: one folder per mesh version, the last one becomes `mesh/`
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    """What one mesh version is made of: the map's PLY columns, the trajectory, the frames new since the last."""
+
+    version: int
+    columns: dict[str, np.ndarray]
+    trajectory: Trajectory
+    stamp_ns: int  # newest LiDAR frame in it (sensor clock)
+    pose: np.ndarray  # T_map_lidar at that frame
+    arrivals: list[Arrival]
+    frames_mapped: int
+    taken_s: float
+
+
+@dataclass(frozen=True)
+class Update:
+    """One mesh version made (and published when serving)."""
+
+    version: int
+    stamp_ns: int
+    frames_mapped: int
+    mesh_s: float  # snapshot to mesh ready
+    published_s: float  # time.monotonic at publication (or when ready, not serving)
+    folder: Path
+    vertices: int
+    blind_fraction: float
+    regions: list[BlindRegion]
+
+
+@dataclass
+class LiveResult:
+    out: Path | None
+    report: dict[str, Any]
+    updates: list[Update] = field(default_factory=list)
+
+    def summary_lines(self) -> list[str]:
+        r = self.report
+        lat = r["latency_s"]
+        lines = [
+            f"{self.out or 'live (nothing written: no --out)'}: {r['stop_reason']} after {r['duration_s']:.1f} s; "
+            f"{r['frames_in']} frames in, {r['frames_dropped']} dropped, {r['frames_mapped']} mapped; "
+            f"{r['map_voxels']:,} voxels; {r['updates']} mesh versions",
+            f"  latency (frame to {r['latency_to']}) p50 {lat['p50']:.2f} s, p95 {lat['p95']:.2f} s; mesh "
+            f"{r['mesh_s']['p50']:.1f} s per version; frame {1e3 * r['frame_s']['p50']:.0f} ms; peak RSS "
+            f"{r['peak_rss_mb']:.0f} MB",
+        ]
+        lines += [f"  blind: {g['text']} ({g['area_m2']:.2f} m^2)" for g in r["blind_regions"]]
+        return lines + [f"  warning: {w}" for w in r["warnings"]]
+
+
+def _quantiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": float("nan"), "p95": float("nan"), "max": float("nan"), "n": 0}
+    a = np.asarray(values, float)
+    return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "max": float(a.max()),
+            "n": int(len(a))}
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+class LiveLoop:
+    """One run of the loop over `inputs` (fusion.pipeline.ColorizeInputs); see the module's docstring."""
+
+    def __init__(self, inputs, cfg: Config, work: Path, speed: float | None, serve_options: dict[str, Any] | None,
+                 on_serving: Callable[[Any], None] | None, show_status: bool) -> None:
+        from limrsf.fusion.odometry import Odometry
+
+        self.inputs, self.cfg, self.work = inputs, cfg, work
+        self.live = cfg.live
+        self.feed = FrameFeed(inputs.source.lidar_frames, self.live.queue_frames, speed)
+        self.odo = Odometry(cfg.fusion)  # plain kiss-icp: one pass, its own deskew
+        self.builder = None
+        self.serve_options, self.on_serving = serve_options, on_serving
+        self.server = None
+        self.show_status = show_status
+        self.mesher = ThreadPoolExecutor(1, "limrsf-live-mesh")
+        self._job: Future | None = None
+        self._snapshots = 0
+        self._pending: list[Arrival] = []  # mapped since the last snapshot
+        self._last_submit = 0.0
+        self._last_status = 0.0
+        self._stamp_ns = 0
+        self._pose: np.ndarray | None = None
+        self.frames_mapped = 0
+        self.frames_skipped = 0  # empty, repeated or outside the poses
+        self.frame_s: list[float] = []
+        self.latencies: list[float] = []
+        self.updates: list[Update] = []
+        self.warnings: list[str] = []
+        self.started = 0.0
+
+    # ---- the loop's thread ------------------------------------------------------------------------------------
+    def _map(self, a: Arrival) -> None:
+        from limrsf.fusion.pipeline import MapBuilder
+
+        t = time.monotonic()
+        step = self.odo.step(a.frame)
+        if step is None:
+            self.frames_skipped += 1
+            return
+        traj = self.odo.trajectory()
+        if self.builder is None:
+            src = self.inputs.source
+            self.builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.cfg.fusion,
+                                      src.camera_mid_ns, src.camera_image, src.meta, "footprint", src.camera_name)
+        self.builder.traj = traj
+        if self.builder.process(a.frame) in ("empty", "outside_poses"):
+            self.frames_skipped += 1
+            return
+        self.frame_s.append(time.monotonic() - t)
+        self.frames_mapped += 1
+        self._pending.append(a)
+        self._stamp_ns, self._pose = a.stamp_ns, step[1]
+
+    def _snapshot(self) -> _Snapshot:
+        cols = self.builder.map.columns(self.cfg.fusion.uncolored_gray)
+        self._snapshots += 1
+        snap = _Snapshot(self._snapshots, cols, self.odo.trajectory(), self._stamp_ns,
+                         self._pose, self._pending, self.frames_mapped, time.monotonic())
+        self._pending = []
+        return snap
+
+    def _collect(self, wait: bool = False) -> None:
+        """Take the finished mesh job (waiting for it if asked); what it raised is raised here."""
+        if self._job is not None and (wait or self._job.done()):
+            job, self._job = self._job, None
+            update = job.result()
+            if update is not None:
+                self.updates.append(update)
+
+    def _submit(self) -> None:
+        self._job = self.mesher.submit(self._make_mesh, self._snapshot())
+        self._last_submit = time.monotonic()
+
+    def _maybe_update(self) -> None:
+        if self._job is None and self._pending and time.monotonic() - self._last_submit >= self.live.update_period_s:
+            self._submit()
+
+    def _status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not self.show_status or (not force and now - self._last_status < self.live.status_interval_s):
+            return
+        self._last_status = now
+        voxels = len(self.builder.map) if self.builder is not None else 0
+        u = self.updates[-1] if self.updates else None
+        lat = f"latency p95 {np.percentile(self.latencies, 95):.1f} s" if self.latencies else "no mesh yet"
+        mesh = f"mesh v{u.version} ({u.vertices:,} vertices)" if u else "mesh -"
+        blind = f"; blind: {u.regions[0].text} ({u.regions[0].area_m2:.1f} m^2)" if u and u.regions else ""
+        line = (f"live {now - self.started:5.1f} s | frames {self.feed.frames_in} in, {self.feed.dropped} dropped, "
+                f"{self.feed.pending} queued | map {voxels:,} voxels | {mesh} | {lat}{blind}")
+        end = "\r" if sys.stderr.isatty() and not force else "\n"
+        print(line, end=end, file=sys.stderr, flush=True)
+
+    def run(self, duration_s: float | None) -> str:
+        """Map frames until the replay ends, `duration_s` passes or a stop signal; why it stopped."""
+        from limrsf.drivers.recorder import StopRequested, stop_on_signals
+
+        self.started = self._last_submit = time.monotonic()
+        signals = stop_on_signals() if threading.current_thread() is threading.main_thread() else contextlib.nullcontext()
+        reason = "end of replay"
+        self.feed.start()
+        try:
+            with signals:
+                while True:
+                    if duration_s is not None and time.monotonic() - self.started >= duration_s:
+                        reason = "duration"
+                        break
+                    a = self.feed.get(0.05)
+                    if a is not None:
+                        self._map(a)
+                    elif self.feed.finished:
+                        if self.feed.error is not None:
+                            reason = "replay ended early"
+                            self.warnings.append(f"the replay ended early: {self.feed.error}")
+                        break
+                    self._collect()
+                    self._maybe_update()
+                    self._status()
+                self.feed.stop()
+                self._collect(wait=True)
+                if self._pending and self.builder is not None:
+                    self._submit()  # the last frames into a last mesh
+                    self._collect(wait=True)
+        except StopRequested as exc:
+            reason = exc.reason
+            self.feed.stop()
+            self._collect(wait=True)  # the mesh being made is the last one
+        finally:
+            self.feed.stop()
+            self.feed.join()
+            self.mesher.shutdown(wait=True)
+        self._status(force=True)
+        return reason
+
+    # ---- the mesher's thread ---------------------------------------------------------------------------------
+    def _make_mesh(self, snap: _Snapshot) -> Update | None:
+        from limrsf.mesh.io import read_mesh_ply
+        from limrsf.mesh.pipeline import mesh_cloud
+        from limrsf.ply import write_ply
+
+        folder = self.work / f"update_{snap.version:04d}"
+        folder.mkdir(parents=True, exist_ok=True)
+        cloud = folder / "map.ply"
+        write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
+        try:
+            res = mesh_cloud(cloud, folder, self.cfg, trajectory=snap.trajectory, show_progress=False)
+        except LimrsfError as exc:  # too little map yet (the first seconds): the next update tries again
+            self.warnings.append(f"mesh version {snap.version} not made: {exc}")
+            shutil.rmtree(folder, ignore_errors=True)
+            return None
+        cloud.unlink()  # the map at this update; colored.ply is written at the end
+        mesh_path = res.files["mesh_simplified.ply"]
+        regions = blind_regions(read_mesh_ply(mesh_path), snap.pose, n=self.live.blind_regions,
+                                min_area_m2=self.live.min_region_m2)
+        ready = time.monotonic()
+        version = self._publish(mesh_path, snap.stamp_ns, regions)
+        published = time.monotonic()
+        self.latencies += [published - a.arrived_s for a in snap.arrivals]
+        for old in self.updates[-1:]:  # only the newest mesh is kept
+            shutil.rmtree(old.folder, ignore_errors=True)
+        return Update(version, snap.stamp_ns, snap.frames_mapped, ready - snap.taken_s, published, folder,
+                      res.counts["vertices_simplified"], res.blind_fraction_simplified, regions)
+
+    def _publish(self, mesh_path: Path, stamp_ns: int, regions: list[BlindRegion]) -> int:
+        """Publish the mesh (the server starts with the first one) and the blind regions; the version number."""
+        if self.serve_options is None:
+            return len(self.updates) + 1
+        from limrsf.mr_client.meshfile import read_mesh
+        from limrsf.mr_client.runner import BackgroundServer
+
+        if self.server is None:
+            server = BackgroundServer(mesh_path, self.cfg, {**self.serve_options, "stamp_ns": stamp_ns})
+            self.server = server.__enter__()
+            version = 1
+            if self.on_serving is not None:
+                self.on_serving(self.server.info)
+        else:
+            served = read_mesh(mesh_path, self.cfg.mesh.glb_alpha, self.cfg.mesh.glb_blind_alpha)
+            version = self.server.publish_mesh(served, stamp_ns)
+        text = json.dumps({"stamp_ns": stamp_ns, "version": version, "regions": [r.to_json() for r in regions]})
+        self.server.publish_string(self.live.blind_regions_topic, text)
+        return version
+
+    # ---- the end ------------------------------------------------------------------------------------------------
+    def report(self, reason: str, speed: float | None) -> dict[str, Any]:
+        vmap = self.builder.map if self.builder is not None else None
+        count = vmap.count if vmap is not None else np.zeros(0, np.int64)
+        last = self.updates[-1] if self.updates else None
+        serve = None
+        if self.server is not None:
+            st = self.server.stats()
+            serve = {"port": self.server.info.port, "versions": st["published"], "connections": st["connections"]}
+        return {
+            "latency_s": _quantiles(self.latencies), "latency_to": "published" if self.serve_options is not None else "meshed",
+            "frames_in": self.feed.frames_in, "frames_dropped": self.feed.dropped, "frames_mapped": self.frames_mapped,
+            "frames_skipped": self.frames_skipped, "updates": len(self.updates), "peak_rss_mb": peak_rss_mb(),
+            "stop_reason": reason, "duration_s": time.monotonic() - self.started, "speed": speed,
+            "queue_frames": self.live.queue_frames, "update_period_s": self.live.update_period_s,
+            "frame_s": _quantiles(self.frame_s), "mesh_s": _quantiles([u.mesh_s for u in self.updates]),
+            "map_voxels": int(len(count)),
+            "coverage": {"returns_p50": float(np.median(count)) if len(count) else 0.0,
+                         "voxels_under_3_returns": int((count < 3).sum())},
+            "stamps_ns": [u.stamp_ns for u in self.updates],
+            "blind_fraction": last.blind_fraction if last else None,
+            "blind_regions": [r.to_json() for r in last.regions] if last else [],
+            "serve": serve, "warnings": self.warnings, "limrsf_version": __version__,
+        }
+
+    def write(self, out: Path, report: dict[str, Any], inputs: list) -> None:
+        """colored.ply (+ provenance), poses.tum, mesh/ (the last version's files), live_report.json."""
+        from limrsf.provenance import write_provenance
+        from limrsf.trajectory import write_tum
+
+        out.mkdir(parents=True, exist_ok=True)
+        fc = self.cfg.fusion
+        if self.builder is not None:
+            self.builder.map.write_ply(out / "colored.ply", fc.uncolored_gray, comments=(
+                "limrsf live: map frame, metres", "poses: kiss-icp odometry (one pass)",
+                f"fusion {fc.fusion_method}, voxel {fc.voxel_size_m} m"))
+            write_provenance(out / "colored.ply", self.cfg, inputs, stage="live", parameters={"speed": report["speed"]})
+            write_tum(out / "poses.tum", self.odo.trajectory())
+        if self.updates:
+            _replace_folder(self.updates[-1].folder, out / "mesh")
+        write_text(out / "live_report.json", json.dumps(report, indent=2, default=float) + "\n")
+
+
+def _replace_folder(src: Path, dst: Path) -> None:
+    """Move the folder `src` to `dst`, replacing it: the old one renamed away first, so `dst` is never half-made."""
+    old = dst.with_name(dst.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if dst.exists():
+        os.replace(dst, old)
+    os.replace(src, dst)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def run_live(replay: str | Path, camera: str | Path, extrinsics: str | Path, cfg: Config | None = None,
+             out: str | Path | None = None, speed: float = 1.0, serve: bool = False,
+             duration_s: float | None = None, on_serving: Callable[[Any], None] | None = None,
+             show_status: bool = True) -> LiveResult:
+    """Replay the recording `replay` (session folder or bag) at `speed` through the live loop; write LIVE_OUTPUTS
+    into `out` if given. With `serve`, meshes go out through the `limrsf serve` server (cfg.serve: host, port,
+    protocol, web_port); `on_serving(ServeInfo)` is called once it listens (with the first mesh)."""
+    from limrsf.fusion.pipeline import _check_inputs, _open_inputs
+
+    cfg = cfg or Config()
+    if speed <= 0:
+        raise LimrsfError(f"--speed must be positive, got {speed:g}")
+    inputs = _open_inputs(replay, camera, extrinsics, None, None)
+    _check_inputs(inputs)  # images of the calibrated size, camera frames present: before any work
+    out_dir = Path(out) if out is not None else None
+    tmp = None
+    if out_dir is not None:
+        work = out_dir / WORK_FOLDER
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="limrsf-live-")
+        work = Path(tmp.name)
+    loop = LiveLoop(inputs, cfg, work, speed, {} if serve else None, on_serving, show_status)
+    try:
+        reason = loop.run(duration_s)
+        report = loop.report(reason, speed)  # with the server's counters, before it stops
+        if loop.server is not None:
+            loop.server.stop()
+            loop.server = None
+        if out_dir is not None:
+            loop.write(out_dir, report, [replay, camera, extrinsics])
+    finally:
+        if loop.server is not None:
+            loop.server.stop()
+        shutil.rmtree(work, ignore_errors=True)
+        if tmp is not None:
+            tmp.cleanup()
+        inputs.source.close()
+    if loop.builder is None or loop.frames_mapped == 0:
+        raise FusionError(f"no LiDAR frame could be mapped ({loop.feed.frames_in} in, {loop.feed.dropped} dropped)"
+                          + (f": {loop.feed.error}" if loop.feed.error else ""), inputs.source.path)
+    return LiveResult(out_dir, report, loop.updates)
