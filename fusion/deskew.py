@@ -53,9 +53,12 @@ def _transform_grid(frame: LidarFrame, T: np.ndarray, per_column: bool, inverse_
 
 def pixel_poses(frame: LidarFrame, traj: Trajectory) -> tuple[np.ndarray, bool, np.ndarray | None]:
     """Poses `T_map_lidar` at the frame's column stamps (W, 4, 4), or at its distinct pixel stamps with an index."""
+    # Stamps clipped to the span of the frame's returns: a column that never arrived (packet loss, a truncated
+    # capture) is stamped 0, and only pixels with a return need their own pose.
+    t0, t1 = frame_span_ns(frame)
     if _per_column(frame):
-        return traj.interpolate(frame.timestamps_ns), True, None
-    stamps, inverse = np.unique(pixel_stamps(frame).ravel(), return_inverse=True)
+        return traj.interpolate(np.clip(frame.timestamps_ns, t0, t1)), True, None
+    stamps, inverse = np.unique(np.clip(pixel_stamps(frame), t0, t1).ravel(), return_inverse=True)
     return traj.interpolate(stamps), False, inverse
 
 

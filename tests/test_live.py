@@ -1,0 +1,206 @@
+"""`limrsf live --replay`: the small synthetic session replayed on its sensor clock, served to a fake Unity client."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from limrsf.config import Config, apply_overrides
+from limrsf.mesh.io import read_mesh_ply
+from limrsf.mesh.types import Mesh
+
+# Poisson's finest cell 0.12 m (depth 7 in the small room) keeps a mesh version near 5 s on 2 busy cores; the batch
+# side of the comparison uses the same mesh configuration.
+FAST = {"mesh": {"fast_cell_m": 0.12}, "serve": {"port": 0}}
+BLIND_TOPIC = "/limrsf/blind_regions"
+
+
+def _cfg(**sections) -> Config:
+    values = {k: dict(v) for k, v in FAST.items()}
+    for name, kv in sections.items():
+        values.setdefault(name, {}).update(kv)
+    return apply_overrides(Config(), values, "test")
+
+
+def _gt(session: Path) -> tuple[Path, Path]:
+    return session / "gt" / "camera.yaml", session / "gt" / "extrinsics.yaml"
+
+
+def _frame_stamps(session: Path) -> list[int]:
+    from limrsf.drivers.sources import open_source
+    from limrsf.fusion.deskew import frame_span_ns
+
+    return [frame_span_ns(f)[1] for f in open_source(session).lidar_frames()]
+
+
+@pytest.fixture(scope="module")
+def live_run(small_session, tmp_path_factory):
+    """One replay at real speed with a fake Unity client (MeshReceiver + a String subscriber) connected as soon
+    as the server listens."""
+    from limrsf.live import run_live
+    from limrsf.mr_client.fake_unity import FakeUnityConnection, MeshReceiver
+    from limrsf.mr_client.messages import STRING
+
+    out = tmp_path_factory.mktemp("live") / "out"
+    texts: list[str] = []
+    clients: list[tuple[FakeUnityConnection, MeshReceiver]] = []
+
+    def serving(info) -> None:
+        conn = FakeUnityConnection(info.host, info.port)
+        receiver = MeshReceiver(conn, info.topic)
+        conn.subscribe(BLIND_TOPIC, STRING, texts.append)
+        conn.connect()
+        conn.wait_messages(info.topic, 1, 20)  # the first version, before the loop goes on
+        clients.append((conn, receiver))
+
+    camera, extrinsics = _gt(small_session)
+    res = run_live(small_session, camera, extrinsics, _cfg(), out=out, speed=1.0, serve=True, on_serving=serving,
+                   show_status=False)
+    conn, receiver = clients[0]
+    conn.wait_messages("/limrsf/mesh", res.report["updates"], 20)
+    meshes = [r for r in conn.received if r.topic == "/limrsf/mesh"]
+    conn.close()
+    return res, out, meshes, receiver, texts
+
+
+def test_meshes_reach_the_client_stamped_with_their_newest_frame(live_run, small_session):
+    res, _, meshes, receiver, _ = live_run
+    stamps = [m.message.header.stamp_ns for m in meshes]
+    frames = _frame_stamps(small_session)
+    assert len(meshes) >= 2 and receiver.meshes_received == len(meshes)
+    assert all(b > a for a, b in zip(stamps, stamps[1:])), stamps
+    assert set(stamps) <= set(frames), "a header stamp that is no LiDAR frame's sensor time"
+    assert stamps[-1] == frames[-1], "the last version does not hold the last frame"
+    assert stamps == res.report["stamps_ns"]
+    assert len(receiver.mesh.vertices) == len(meshes[-1].message.positions) > 0
+
+
+def test_report_and_outputs(live_run, small_session):
+    from limrsf.ply import read_ply
+    from limrsf.trajectory import read_tum
+
+    res, out, meshes, _, _ = live_run
+    r = json.loads((out / "live_report.json").read_text())
+    n = len(_frame_stamps(small_session))
+    assert r["frames_in"] == n and r["frames_mapped"] == n
+    assert r["frames_dropped"] == 0, "frames dropped at real speed"
+    assert r["updates"] == len(meshes) == r["serve"]["versions"]
+    lat = r["latency_s"]
+    assert lat["n"] == n  # every frame reached a published mesh
+    assert 0 < lat["p50"] <= lat["p95"] <= lat["max"] < r["duration_s"]
+    assert r["latency_to"] == "published" and r["stop_reason"] == "end of replay"
+    assert 50 < r["peak_rss_mb"] < 4000
+    vert, _, _ = read_ply(out / "colored.ply")
+    assert len(vert["x"]) == r["map_voxels"] > 10_000
+    assert {"view_count", "point_count"} <= vert.keys()
+    traj = read_tum(out / "poses.tum")
+    assert len(traj) >= n and traj.span_ns[1] == _frame_stamps(small_session)[-1]
+    mesh = read_mesh_ply(out / "mesh" / "mesh_full.ply")
+    assert "blind" in mesh.properties and (out / "mesh" / "mesh_simplified.glb").is_file()
+    assert not (out / ".live-updates").exists()
+
+
+def test_blind_regions_published_as_json(live_run):
+    res, _, _, _, texts = live_run
+    assert texts, "nothing received on the blind regions topic"
+    last = json.loads(texts[-1])
+    assert last["stamp_ns"] == res.report["stamps_ns"][-1]
+    assert [g["text"] for g in last["regions"]] == [g["text"] for g in res.report["blind_regions"]]
+    areas = [g["area_m2"] for g in last["regions"]]
+    assert areas == sorted(areas, reverse=True) and areas[0] > 0
+
+
+def _blind_f1(test: Mesh, reference: Mesh) -> float:
+    """Area-weighted F1 of `test`'s blind vertices against the label of the nearest `reference` vertex."""
+    _, j = cKDTree(reference.vertices).query(test.vertices)
+    ref = reference.properties["blind"][j] != 0
+    got = test.properties["blind"] != 0
+    w = test.vertex_areas()
+    tp, fp, fn = w[got & ref].sum(), w[got & ~ref].sum(), w[~got & ref].sum()
+    return float(2 * tp / max(2 * tp + fp + fn, 1e-12))
+
+
+def test_final_blind_set_agrees_with_the_batch_pipeline(live_run, small_session, tmp_path):
+    """Batch on the same data with the same (plain, one-pass) odometry: `limrsf colorize --odometry` with
+    fusion.kiss_refine_passes=0, then `limrsf mesh`, same config. Measured F1 1.000 both ways (the live loop maps
+    each frame with the poses bracketing it, as the batch does); with the batch's default two refinement passes
+    F1 is 0.77 on this session (kiss-icp's refinement, not the meshing: see bench/bench_live.py)."""
+    from limrsf.fusion.pipeline import colorize_session
+    from limrsf.mesh.pipeline import mesh_cloud
+
+    _, out, _, _, _ = live_run
+    cfg = _cfg(fusion={"kiss_refine_passes": 0})
+    camera, extrinsics = _gt(small_session)
+    colorize_session(small_session, camera, extrinsics, odometry=True, out=tmp_path / "colored.ply", cfg=cfg,
+                     show_progress=False)
+    mesh_cloud(tmp_path / "colored.ply", tmp_path / "mesh", cfg, show_progress=False)
+    live = read_mesh_ply(out / "mesh" / "mesh_full.ply")
+    batch = read_mesh_ply(tmp_path / "mesh" / "mesh_full.ply")
+    f1 = min(_blind_f1(live, batch), _blind_f1(batch, live))
+    assert f1 >= 0.99, f"live against batch blind-set F1 {f1:.3f}"
+
+
+def test_guidance_words_and_regions():
+    """Two blind squares on a grid: the larger first, each said from the pose (x forward, y left, z up)."""
+    from limrsf.live import blind_regions, describe
+
+    n = 41  # a 4 m x 4 m floor of 0.1 m cells at z = -1.2 m (below the sensor)
+    g = np.arange(n) * 0.1 - 2.0
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    v = np.stack([X.ravel(), Y.ravel(), np.full(X.size, -1.2)], axis=1)
+    k = np.arange(n * n).reshape(n, n)
+    a, b, c, d = k[:-1, :-1].ravel(), k[1:, :-1].ravel(), k[1:, 1:].ravel(), k[:-1, 1:].ravel()
+    tri = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    blind = ((X < -1.0) & (Y > 1.0)).ravel() | ((X > 1.5) & (Y < -1.5)).ravel()  # behind-left (larger), ahead-right
+    mesh = Mesh(v, tri, properties={"blind": blind})
+    regions = blind_regions(mesh, np.eye(4), n=3)
+    assert len(regions) == 2 and regions[0].area_m2 > regions[1].area_m2 > 0
+    assert regions[0].text.endswith("behind you, left, low") and regions[1].text.endswith("ahead of you, right, low")
+    assert regions[0].area_m2 == pytest.approx(1.0 * 0.95, rel=0.15)  # 1.0 m x 0.95 m of grid, +- half a cell
+    # The same region seen after turning the rig round (yaw 180 degrees) is ahead and to the right.
+    T = np.diag([-1.0, -1.0, 1.0, 1.0])
+    assert blind_regions(mesh, T, n=1)[0].text.endswith("ahead of you, right, low")
+    assert describe(np.array([0.0, -2.0, 1.0])) == "2.0 m to your right, high"
+    assert blind_regions(mesh, np.eye(4), n=3, min_area_m2=0.5)[0].area_m2 == regions[0].area_m2
+    assert len(blind_regions(mesh, np.eye(4), n=3, min_area_m2=0.5)) == 1
+
+
+def test_truncated_replay_keeps_what_came_and_counts_drops(small_session, tmp_path):
+    """A pcap cut off mid-packet: no crash, the frames before the cut mapped and written; at 20x speed with a
+    one-frame queue the loop cannot keep up, and every frame is either mapped or counted as dropped."""
+    from limrsf.live import run_live
+
+    session = tmp_path / "session"
+    shutil.copytree(small_session, session, ignore=shutil.ignore_patterns("calib"))
+    pcap = session / "lidar.pcap"
+    data = pcap.read_bytes()
+    pcap.write_bytes(data[: int(len(data) * 0.6) + 7])
+    camera, extrinsics = _gt(session)
+    cfg = _cfg(live={"queue_frames": 1, "update_period_s": 1000.0})
+    res = run_live(session, camera, extrinsics, cfg, out=tmp_path / "out", speed=20.0, show_status=False)
+    r = json.loads((tmp_path / "out" / "live_report.json").read_text())
+    n_full = len(_frame_stamps(small_session))
+    assert r["stop_reason"] == "replay ended early"
+    assert any("lidar.pcap" in w for w in r["warnings"]), r["warnings"]
+    assert 0 < r["frames_in"] < n_full
+    assert r["frames_dropped"] > 0 and r["frames_mapped"] + r["frames_dropped"] + r["frames_skipped"] == r["frames_in"]
+    assert r["updates"] == 1 and (tmp_path / "out" / "mesh" / "mesh_full.ply").is_file()
+    assert (tmp_path / "out" / "colored.ply").is_file() and res.report["frames_in"] == r["frames_in"]
+
+
+def test_missing_calibration_file_is_one_line(small_session, tmp_path, capsys):
+    from limrsf.cli import main
+
+    _, extrinsics = _gt(small_session)
+    missing = tmp_path / "nope.yaml"
+    code = main(["live", "--replay", str(small_session), "--camera-calib", str(missing), "--extrinsics",
+                 str(extrinsics), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and str(missing) in err[0], err
+    assert not (tmp_path / "out").exists()
