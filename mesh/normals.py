@@ -31,6 +31,9 @@ OCCUPANCY_CELL_M = 0.05
 OCCLUSION_SKIP_M = 0.15  # the point's own surface (noise, voxels) is not an occluder
 FREE_CELL_M = 0.1
 FREE_CLEARANCE_M = 0.4
+# A grid over a huge extent (a cloud not in metres, a warehouse) gets coarser cells, not gigabytes or minutes:
+MAX_OCCUPANCY_CELLS = 1e8  # bools (100 MB); the 12 x 10 x 3 m lab at 5 cm: 2.9e6
+MAX_FREE_CELLS = 2e6  # each a nearest-point query; the lab at 10 cm: 3.6e5
 
 
 def estimate_normals(points: np.ndarray, radius_m: float, max_nn: int) -> np.ndarray:
@@ -40,10 +43,17 @@ def estimate_normals(points: np.ndarray, radius_m: float, max_nn: int) -> np.nda
     return np.asarray(pcd.normals)
 
 
+def _grid_cell(points: np.ndarray, cell_m: float, max_cells: float) -> float:
+    """`cell_m`, or the coarser cell that keeps a grid over the points' bounding box within `max_cells`."""
+    span = np.ptp(points, axis=0) + 2 * cell_m
+    return max(cell_m, float(np.cbrt(np.prod(span) / max_cells)))
+
+
 class _Occupancy:
     """Cells of a regular grid holding at least one point of the cloud."""
 
     def __init__(self, points: np.ndarray, cell_m: float) -> None:
+        cell_m = _grid_cell(points, cell_m, MAX_OCCUPANCY_CELLS)
         self.lo, self.cell = points.min(axis=0) - cell_m, cell_m
         ijk = self._ijk(points)
         self.grid = np.zeros(ijk.max(axis=0) + 2, bool)
@@ -129,10 +139,8 @@ def free_space_samples(points: np.ndarray, cell_m: float = FREE_CELL_M,
     """Centres of grid cells inside the bounding box with no point nearer than `clearance_m`, of the connected
     free region that the most points face (the room the scan was made in). Empty if there is no free space."""
     lo, hi = points.min(axis=0), points.max(axis=0)
+    cell_m = _grid_cell(points, cell_m, MAX_FREE_CELLS)
     dims = np.maximum(np.ceil((hi - lo) / cell_m).astype(int), 1)
-    if np.prod(dims.astype(float)) > 5e7:  # a huge extent (a cloud not in metres): coarser cells
-        cell_m = float(np.cbrt(np.prod(np.maximum(hi - lo, cell_m)) / 5e7))
-        dims = np.maximum(np.ceil((hi - lo) / cell_m).astype(int), 1)
     axes = [lo[j] + (np.arange(dims[j]) + 0.5) * cell_m for j in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     d, _ = cKDTree(points).query(grid, k=1, distance_upper_bound=clearance_m, workers=-1)

@@ -23,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -43,7 +44,8 @@ from limrsf.trajectory import Trajectory, read_tum
 
 OUTPUTS = ("mesh_full.ply", "mesh_highlighted.ply", "mesh_simplified.ply", "mesh_simplified.glb", "mesh_report.json")
 TRAJECTORY_BESIDE = "poses.tum"
-LONG_DEPTH = 11  # Poisson at this depth or more runs for minutes: said before it starts
+LONG_DEPTH = 11  # Poisson at this depth or more on LONG_POINTS or more runs for minutes: said before it starts
+LONG_POINTS = 100_000
 
 
 @dataclass
@@ -67,6 +69,7 @@ class MeshResult:
     warnings: list[str] = field(default_factory=list)
 
     def summary_lines(self) -> list[str]:
+        """What was made, for stdout (the warnings are in `warnings`: the command prints them on stderr)."""
         c = self.counts
         lines = [
             f"{self.out_dir}: {self.mode} mode, {c['vertices_full']:,} vertices ({c['triangles_full']:,} triangles) "
@@ -78,7 +81,7 @@ class MeshResult:
             "  " + ", ".join(f"{k} {v:.1f} s" for k, v in self.timings_s.items())
             + f"; peak memory {self.peak_memory_gb:.1f} GB",
         ]
-        return lines + [f"  warning: {w}" for w in self.warnings]
+        return lines
 
     def report(self) -> dict[str, Any]:
         """mesh_report.json / --json: flat keys first (design.md), then the details."""
@@ -113,6 +116,10 @@ class _Steps:
         self.show, self.timings = show, {}
         self._name, self._t0 = "", 0.0
 
+    def title(self, text: str) -> None:
+        if self.show:
+            print(text, file=sys.stderr, flush=True)
+
     def say(self, text: str) -> None:
         if self.show:
             print(f"  {self._name:<12} {text}", file=sys.stderr, flush=True)
@@ -125,6 +132,24 @@ class _Steps:
     def done(self, text: str = "") -> None:
         self.timings[self._name] = self.timings.get(self._name, 0.0) + time.monotonic() - self._t0
         self.say(f"{text}{'; ' if text else ''}{self.timings[self._name]:.1f} s")
+
+
+class _Warnings(list):
+    """The run's warnings, each also passed to `on_warning` as it is found (so that one shows before an error
+    that follows it, e.g. a cloud in millimetres that then meshes to nothing)."""
+
+    def __init__(self, on_warning: Callable[[str], None] | None) -> None:
+        super().__init__()
+        self._on = on_warning
+
+    def append(self, text: str) -> None:
+        super().append(text)
+        if self._on is not None:
+            self._on(text)
+
+    def extend(self, texts: Iterable[str]) -> None:
+        for t in texts:
+            self.append(t)
 
 
 def _trajectory(trajectory: str | Path | Trajectory | None, cloud_path: Path
@@ -169,7 +194,7 @@ def _reconstruct(cloud: Cloud, m: MeshConfig, paper: bool, steps: _Steps) -> tup
                                                           m.fast_min_depth, m.fast_max_depth)
     need = check_memory(len(cloud), depth, cloud.extent_m, m.poisson_scale, m.max_memory_gb)
     steps.start("poisson", f"depth {depth} on {len(cloud):,} points, about {need:.1f} GB"
-                + (": this runs for minutes" if depth >= LONG_DEPTH else ""))
+                + (": this runs for minutes" if depth >= LONG_DEPTH and len(cloud) >= LONG_POINTS else ""))
     mesh = create_from_point_cloud_poisson(cloud, depth, m.poisson_scale)
     steps.done(f"{mesh.n_vertices:,} vertices")
     return mesh, depth, need
@@ -183,7 +208,8 @@ def _prune(mesh: Mesh, cloud: Cloud, m: MeshConfig, steps: _Steps) -> tuple[Mesh
     keep = support <= m.prune_distance_m
     mesh, support = mesh.keep_vertices(keep), support[keep]
     if mesh.n_triangles == 0:
-        raise MeshError("no Poisson surface lies near the cloud's points")
+        raise MeshError(f"no Poisson surface lies within {m.prune_distance_m} m of the cloud's points "
+                        "(mesh.prune_distance_m)")
     steps.done(f"{int((~keep).sum()):,} vertices farther than {m.prune_distance_m} m from every point removed")
     return mesh, support
 
@@ -193,7 +219,7 @@ def _label(mesh: Mesh, cloud: Cloud, m: MeshConfig, rules: tuple[str, ...], pape
     """The mesh with `blind` and every rule's flags (`blind_<rule>`), and each rule's share of its area."""
     steps.start("blind spots")
     flags, notes = estimate_blind_spots(mesh, cloud, m, support)
-    warnings += [f"blind-spot rule {n}" for n in notes]
+    warnings.extend(f"blind-spot rule {n}" for n in notes)
     blind = combine(flags, rules, mesh.n_vertices)
     if not paper:
         blind = grow(mesh.vertices, blind, m.blind_grow_m)
@@ -212,6 +238,8 @@ def _simplify(full: Mesh, m: MeshConfig, target: int, paper: bool, steps: _Steps
     v, t = full.vertices, full.triangles
     if paper and full.n_vertices > m.full_vertices > target:
         # The paper decimates its ~150,000-vertex mesh; a deeper Poisson mesh goes there first, in one pass.
+        steps.say(f"Open3D's quadric decimation of {full.n_vertices:,} vertices to {m.full_vertices:,}"
+                  + (": this runs for minutes" if full.n_vertices > 1_000_000 else ""))
         v, t = simplify_to_vertices(full, m.full_vertices, 0.5, "open3d")
         steps.say(f"{len(v):,} vertices (the paper's full mesh size)")
     v, t = simplify_to_vertices(Mesh(v, t), target, m.vertex_tolerance, "open3d" if paper else "fast-simplification",
@@ -239,8 +267,9 @@ def _write(out: Path, full: Mesh, simplified: Mesh, m: MeshConfig, steps: _Steps
 
 def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None, paper: bool = False,
                target_vertices: int | None = None, trajectory: str | Path | Trajectory | None = None,
-               show_progress: bool = True) -> MeshResult:
-    """Mesh the PLY point cloud `cloud` into `out_dir` (OUTPUTS); defaults from `cfg.mesh`."""
+               show_progress: bool = True, on_warning: Callable[[str], None] | None = None) -> MeshResult:
+    """Mesh the PLY point cloud `cloud` into `out_dir` (OUTPUTS); defaults from `cfg.mesh`. Each warning goes to
+    `on_warning` when it is found, and all of them into the result's `warnings`."""
     cfg = cfg or Config()
     m = cfg.mesh
     target = int(target_vertices if target_vertices is not None else m.target_vertices)
@@ -251,9 +280,10 @@ def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None
         raise OutputError("exists and is not a folder", out)
     rules = ("density",) if paper else parse_rules(m.rules)
     steps = _Steps(show_progress)
-    warnings: list[str] = []
+    warnings = _Warnings(on_warning)
     t_start = time.monotonic()
 
+    steps.title(f"mesh: {'paper' if paper else 'fast'} mode, {cloud_path} -> {out}")
     with naming(cloud_path):  # messages about the data name the cloud
         steps.start("read")
         c = read_cloud(cloud_path, warnings)
@@ -285,7 +315,7 @@ def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None
     result = MeshResult(out, "paper" if paper else "fast", cloud_path, digest, counts, steps.timings,
                         _area_share(full, full.properties["blind"]), per_rule,
                         _area_share(simplified, simplified.properties["blind"]), depth, normals_from, parameters,
-                        _peak_memory_gb(), files, warnings)
+                        _peak_memory_gb(), files, list(warnings))
     write_text(files["mesh_report.json"], json.dumps(result.report(), indent=2) + "\n")
     from limrsf.provenance import write_provenance
 

@@ -65,14 +65,12 @@ def test_usage_errors_are_one_line(tmp_path):
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
 
 
-def test_not_yet_built_stage_says_so(tmp_path):
+def test_a_bad_input_file_is_named_in_one_line(tmp_path):
     cloud = tmp_path / "c.ply"
     cloud.write_bytes(b"ply\n")
-    r = run("mesh", str(cloud), "--out", str(tmp_path / "m"))
-    if r.returncode == 2 and "not implemented yet" in r.stderr:
-        assert len(r.stderr.strip().splitlines()) == 1
-    else:  # once the stage exists the bad PLY is what it complains about
-        assert r.returncode == 2 and "c.ply" in r.stderr
+    r = run("--quiet", "mesh", str(cloud), "--out", str(tmp_path / "m"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "c.ply" in r.stderr, r.stderr
+    assert "not implemented yet" not in r.stderr and "Traceback" not in r.stderr
 
 
 def test_config_show_reflects_file_and_overrides(tmp_path):
