@@ -101,6 +101,8 @@ def render_mesh(mesh: Mesh, cam: CameraModel, T_map_camera: np.ndarray, highligh
 
     if mesh.n_triangles == 0:
         raise EvalError("the mesh has no triangles to render")
+    if not (0.0 <= alpha <= 1.0 and 0.0 <= blind_alpha <= 1.0):
+        raise EvalError(f"opacities must lie in [0, 1], not alpha {alpha:g} and blind alpha {blind_alpha:g}")
     rays = camera_rays(cam, step=PIXEL_RAY_GRID_STEP) if pixel_rays is None else pixel_rays
     if rays.shape[:2] != (cam.height, cam.width):
         raise EvalError(f"pixel rays of {rays.shape[1]} x {rays.shape[0]} for a {cam.width} x {cam.height} camera")
