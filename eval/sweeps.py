@@ -1,0 +1,89 @@
+"""Parameter sweeps of the blind-spot evaluation (issue 11, item 3), one parameter at a time from the defaults.
+
+- P (Eq. 12) and r_m (Eq. 13): the paper's proxy F1 (Eq. 15); against the truth, the set that parameter moves
+  (G for P, M for r_m): the detector itself does not depend on them.
+- The density threshold of the mesh stage's Eq. 6 (`mesh.density_threshold`, 0.3 x mean; the mesh's `density`
+  vertex property read as `mesh.density_reading`, limrsf.mesh.blindspots.density_rule): the detector's blind
+  vertices are that rule alone, scored against the proxy and against the truth. Over the thresholds this is the
+  detector's precision-recall curve.
+
+Eq. 11's densities are computed once and reused by every point of the sweeps. Not swept here: the Poisson depth
+(each value is a new mesh: run `limrsf mesh --set mesh.poisson_depth=D` and score each), and the choice of the
+best setting on some seeds and its report on others (needs several sessions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from limrsf.config import Config
+from limrsf.errors import EvalError
+from limrsf.eval.blindspot_metrics import BlindSpotMetrics, evaluate_blindspots, point_density
+from limrsf.eval.blindspot_truth import BlindSpotScore, BlindSpotTruth, score_blind_vertices
+from limrsf.mesh.types import Mesh
+
+PERCENTILES = (30.0, 40.0, 50.0, 60.0, 70.0, 80.0)
+MAPPING_RADII_M = (0.1, 0.25, 0.5, 0.75, 1.0)
+DENSITY_THRESHOLDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One setting: the parameter moved, its value, the proxy metrics (Eq. 11-15) and, with a truth, the score
+    of the set that parameter moves (see the module docstring)."""
+
+    parameter: str  # "percentile", "mapping_radius" or "density_threshold"
+    value: float
+    proxy: BlindSpotMetrics
+    truth: BlindSpotScore | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"parameter": self.parameter, "value": self.value, "proxy": self.proxy.as_dict(),
+                "truth": None if self.truth is None else self.truth.as_dict()}
+
+
+def sweep_blindspots(points: np.ndarray, mesh: Mesh, cfg: Config | None = None, truth: BlindSpotTruth | None = None,
+                     percentiles=PERCENTILES, mapping_radii=MAPPING_RADII_M,
+                     density_thresholds=DENSITY_THRESHOLDS) -> list[SweepPoint]:
+    """The three sweeps of the module docstring for a cloud (N, 3) and a mesh with `blind` (and `density` for the
+    threshold sweep), map frame, metres; `truth` scores each point against a synthetic session too."""
+    cfg = cfg or Config()
+    e, mc = cfg.eval, cfg.mesh
+    if "blind" not in mesh.properties:
+        raise EvalError("the mesh has no 'blind' vertex property to sweep from")
+    rho = point_density(points, e.density_radius_m)
+    blind = np.asarray(mesh.properties["blind"], bool)
+
+    def proxy(b: np.ndarray, p: float, rm: float):
+        return evaluate_blindspots(points, mesh.vertices, b, e.density_radius_m, p, rm, density=rho)
+
+    def score(pts: np.ndarray, flags: np.ndarray) -> BlindSpotScore | None:
+        return None if truth is None else score_blind_vertices(pts, flags, truth)
+
+    out = []
+    for p in percentiles:
+        m, sets = proxy(blind, p, e.mapping_radius_m)
+        out.append(SweepPoint("percentile", float(p), m, score(points, sets.low)))
+    for rm in mapping_radii:
+        m, sets = proxy(blind, e.percentile, rm)
+        out.append(SweepPoint("mapping_radius", float(rm), m, score(points, sets.mapped)))
+    if density_thresholds and "density" in mesh.properties:
+        from limrsf.mesh.blindspots import density_rule
+
+        for t in density_thresholds:
+            b = density_rule(mesh.properties["density"], t, mc.density_reading)
+            m, _ = proxy(b, e.percentile, e.mapping_radius_m)
+            out.append(SweepPoint("density_threshold", float(t), m, score(mesh.vertices, b)))
+    return out
+
+
+def best(points: list[SweepPoint], parameter: str, against: str = "truth") -> SweepPoint:
+    """The sweep point of `parameter` with the highest F1 against "truth" or "proxy" (first of ties)."""
+    pts = [s for s in points if s.parameter == parameter and (against == "proxy" or s.truth is not None)]
+    if not pts:
+        raise EvalError(f"no sweep of {parameter} scored against the {against}")
+    f1 = [s.proxy.f1 if against == "proxy" else s.truth.f1 for s in pts]
+    return pts[int(np.argmax(f1))]
