@@ -72,7 +72,7 @@ def run_demo(out: Path, cfg: Config, size: str = "demo", seed: int = 0, show_pro
     from limrsf.session import open_session
 
     out = make_dir(out)
-    steps = 4
+    steps = 5
     summary = DemoSummary()
 
     def step(k: int, text: str) -> None:
@@ -119,9 +119,30 @@ def run_demo(out: Path, cfg: Config, size: str = "demo", seed: int = 0, show_pro
         f"{col.camera_frames_used} images, {col.counts.occluded_points} occluded returns left uncoloured "
         f"({time.monotonic() - t:.1f} s)"
     )
+    t = time.monotonic()
+    step(5, f"mesh: fast mode on colored.ply, blind spots scored against the truth -> {out / 'mesh'}")
+    summary["mesh"] = f"{mesh_demo_cloud(out / 'colored.ply', out / 'mesh', session.root, cfg, show_progress)} " \
+                      f"({time.monotonic() - t:.1f} s)"
     summary["outputs"] = str(out)
     write_provenance(out, cfg, stage="demo", parameters={"room": size, "seed": int(seed)})
     return summary
+
+
+def mesh_demo_cloud(cloud: Path, out: Path, session: Path, cfg: Config, show_progress: bool) -> str:
+    """Mesh the demo's cloud in fast mode into `out` (`limrsf mesh`, normals towards the poses.tum that
+    colourising wrote beside it); one line with the mesh and its blind-spot score against the session's truth."""
+    from limrsf.eval.blindspot_truth import read_blindspot_truth, score_blind_vertices
+    from limrsf.mesh.io import read_mesh_ply
+    from limrsf.mesh.pipeline import mesh_cloud
+
+    res = mesh_cloud(cloud, out, cfg, show_progress=show_progress)
+    simplified = read_mesh_ply(res.files["mesh_simplified.ply"])
+    s = score_blind_vertices(simplified.vertices, simplified.properties["blind"] > 0, read_blindspot_truth(session))
+    c = res.counts
+    warned = f"; {len(res.warnings)} warning(s): {'; '.join(res.warnings)}" if res.warnings else ""
+    return (f"mesh/mesh_simplified.glb {c['vertices_simplified']:,} vertices (from {c['vertices_full']:,}), blind "
+            f"{100 * res.blind_fraction:.1f} % of the surface; blind spots vs truth P {s.precision:.2f} R "
+            f"{s.recall:.2f} F1 {s.f1:.2f}{warned}")
 
 
 def calibrate_demo_session(session, out: Path, cfg: Config, show_progress: bool) -> tuple[Path, Path, str]:

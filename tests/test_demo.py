@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,10 +16,14 @@ from limrsf.ply import read_ply
 from limrsf.rig import read_extrinsics_yaml
 from limrsf.transforms import rotation_angle_deg
 
+# Measured on seed 103: P 0.84, R 0.64, F1 0.72 (Open3D's threads move it by about 0.01); the paper's density
+# rule alone scores about 0.13 on this room (bench/bench_mesh.py --quick).
+MESH_F1_MIN = 0.65
 
-def test_quick_demo_calibrates_and_colourises(tmp_path: Path):
+
+def test_quick_demo_calibrates_colourises_and_meshes(tmp_path: Path):
     summary = run_demo(tmp_path, Config(), size="quick", seed=103, show_progress=False)
-    assert list(summary) == ["sim", "drivers", "calib", "fusion", "outputs"]
+    assert list(summary) == ["sim", "drivers", "calib", "fusion", "mesh", "outputs"]
     gt = tmp_path / "session" / "gt"
     K, K_true = read_camera_yaml(tmp_path / "camera.yaml").K, read_camera_yaml(gt / "camera.yaml").K
     # Six ChArUco images are few for intrinsics: the principal point is known to 1-2 px (the report's sigma).
@@ -33,6 +38,13 @@ def test_quick_demo_calibrates_and_colourises(tmp_path: Path):
     seen = cloud["view_count"] > 0  # three images of the small room's walk colour a fifth of the map
     assert len(cloud["x"]) > 50_000 and seen.sum() > 0.1 * len(cloud["x"])
     assert cloud["red"][seen].std() > 10 and cloud["red"][~seen].std() == 0  # textured where seen, untouched elsewhere
+    # The mesh step: fast mode's outputs, and its blind spots scored against the session's truth in its line.
+    from limrsf.mesh.pipeline import OUTPUTS
+
+    assert all((tmp_path / "mesh" / name).is_file() for name in OUTPUTS)
+    f1 = re.search(r"blind spots vs truth P ([\d.]+) R ([\d.]+) F1 ([\d.]+)", summary["mesh"])
+    assert f1, summary["mesh"]
+    assert float(f1[3]) > MESH_F1_MIN, summary["mesh"]
 
 
 def test_demo_session_is_reused_until_its_inputs_change(tmp_path: Path):
