@@ -79,6 +79,7 @@ class LiveResult:
     out: Path | None
     report: dict[str, Any]
     updates: list[Update] = field(default_factory=list)
+    frames: list[tuple[int, int]] = field(default_factory=list)  # (stamp_ns, arrived_ns wall) of each mapped frame
 
     def summary_lines(self) -> list[str]:
         r = self.report
@@ -124,6 +125,7 @@ class LiveLoop:
         self.show_status = show_status
         self.mesher = ThreadPoolExecutor(1, "limrsf-live-mesh")
         self._job: Future | None = None
+        self._job_snapshot: _Snapshot | None = None
         self._snapshots = 0
         self._pending: list[Arrival] = []  # mapped since the last snapshot
         self._last_submit = 0.0
@@ -133,6 +135,7 @@ class LiveLoop:
         self.frames_mapped = 0
         self.frames_skipped = 0  # empty, repeated or outside the poses
         self.frame_s: list[float] = []
+        self.mapped: list[tuple[int, int]] = []
         self.latencies: list[float] = []
         self.updates: list[Update] = []
         self.warnings: list[str] = []
@@ -158,6 +161,7 @@ class LiveLoop:
             return
         self.frame_s.append(time.monotonic() - t)
         self.frames_mapped += 1
+        self.mapped.append((a.stamp_ns, a.arrived_ns))
         self._pending.append(a)
         self._stamp_ns, self._pose = a.stamp_ns, step[1]
 
@@ -170,15 +174,19 @@ class LiveLoop:
         return snap
 
     def _collect(self, wait: bool = False) -> None:
-        """Take the finished mesh job (waiting for it if asked); what it raised is raised here."""
+        """Take the finished mesh job (waiting for it if asked); what it raised is raised here. The frames of a
+        version that could not be made wait for the next one (their latency runs on)."""
         if self._job is not None and (wait or self._job.done()):
             job, self._job = self._job, None
             update = job.result()
             if update is not None:
                 self.updates.append(update)
+            else:
+                self._pending[:0] = self._job_snapshot.arrivals
 
     def _submit(self) -> None:
-        self._job = self.mesher.submit(self._make_mesh, self._snapshot())
+        self._job_snapshot = self._snapshot()
+        self._job = self.mesher.submit(self._make_mesh, self._job_snapshot)
         self._last_submit = time.monotonic()
 
     def _maybe_update(self) -> None:
@@ -365,8 +373,12 @@ def run_live(replay: str | Path, camera: str | Path, extrinsics: str | Path, cfg
         tmp = tempfile.TemporaryDirectory(prefix="limrsf-live-")
         work = Path(tmp.name)
     loop = LiveLoop(inputs, cfg, work, speed, {} if serve else None, on_serving, show_status)
+    failure = None
     try:
-        reason = loop.run(duration_s)
+        try:
+            reason = loop.run(duration_s)
+        except LimrsfError as exc:  # e.g. the server's port taken: what was mapped is still written
+            failure, reason = exc, f"stopped by an error: {exc.message}"
         report = loop.report(reason, speed)  # with the server's counters, before it stops
         if loop.server is not None:
             loop.server.stop()
@@ -380,7 +392,9 @@ def run_live(replay: str | Path, camera: str | Path, extrinsics: str | Path, cfg
         if tmp is not None:
             tmp.cleanup()
         inputs.source.close()
+    if failure is not None:
+        raise failure
     if loop.builder is None or loop.frames_mapped == 0:
         raise FusionError(f"no LiDAR frame could be mapped ({loop.feed.frames_in} in, {loop.feed.dropped} dropped)"
                           + (f": {loop.feed.error}" if loop.feed.error else ""), inputs.source.path)
-    return LiveResult(out_dir, report, loop.updates)
+    return LiveResult(out_dir, report, loop.updates, loop.mapped)

@@ -204,3 +204,25 @@ def test_missing_calibration_file_is_one_line(small_session, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and str(missing) in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+def test_port_taken_is_one_line_and_the_map_is_kept(small_session, tmp_path, capsys):
+    """The server starts with the first mesh: a port already taken then ends the run with one line, exit 2, and
+    what was mapped is written (the report says why it stopped)."""
+    import socket
+
+    from limrsf.cli import main
+
+    camera, extrinsics = _gt(small_session)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        code = main(["--quiet", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1000", "live",
+                     "--replay", str(small_session), "--camera-calib", str(camera), "--extrinsics", str(extrinsics),
+                     "--serve", "--port", str(port), "--speed", "20", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and str(port) in err[0], err
+    r = json.loads((tmp_path / "out" / "live_report.json").read_text())
+    assert r["stop_reason"].startswith("stopped by an error") and r["frames_mapped"] > 0
+    assert (tmp_path / "out" / "colored.ply").is_file() and (tmp_path / "out" / "poses.tum").is_file()
