@@ -72,7 +72,7 @@ def run_demo(out: Path, cfg: Config, size: str = "demo", seed: int = 0, show_pro
     from limrsf.session import open_session
 
     out = make_dir(out)
-    steps = 5
+    steps = 6
     summary = DemoSummary()
 
     def step(k: int, text: str) -> None:
@@ -123,6 +123,9 @@ def run_demo(out: Path, cfg: Config, size: str = "demo", seed: int = 0, show_pro
     step(5, f"mesh: fast mode on colored.ply, blind spots scored against the truth -> {out / 'mesh'}")
     summary["mesh"] = f"{mesh_demo_cloud(out / 'colored.ply', out / 'mesh', session.root, cfg, show_progress)} " \
                       f"({time.monotonic() - t:.1f} s)"
+    t = time.monotonic()
+    step(6, "serve: the headset mesh on loopback for a moment, received by a fake Unity client (ROS-TCP-Connector)")
+    summary["serve"] = f"{serve_demo_mesh(out / 'mesh' / 'mesh_simplified.ply', cfg)} ({time.monotonic() - t:.1f} s)"
     summary["outputs"] = str(out)
     write_provenance(out, cfg, stage="demo", parameters={"room": size, "seed": int(seed)})
     return summary
@@ -143,6 +146,19 @@ def mesh_demo_cloud(cloud: Path, out: Path, session: Path, cfg: Config, show_pro
     return (f"mesh/mesh_simplified.glb {c['vertices_simplified']:,} vertices (from {c['vertices_full']:,}), blind "
             f"{100 * res.blind_fraction:.1f} % of the surface; blind spots vs truth P {s.precision:.2f} R "
             f"{s.recall:.2f} F1 {s.f1:.2f}{warned}")
+
+
+def serve_demo_mesh(mesh: Path, cfg: Config) -> str:
+    """Serve `mesh` as `limrsf serve` would, on a free loopback port, receive it with the fake Unity client and say
+    in one line what arrived and whether it equals the file."""
+    from limrsf.mr_client import loopback_check
+
+    r = loopback_check(mesh, cfg)
+    same = r["triangles_equal"] and r["colors_equal"] and r["max_position_error_m"] <= 1e-6
+    return (f"{r['vertices']:,} vertices, {r['triangles']:,} triangles ({r['blind']:,} blind) received over "
+            f"ROS-TCP-Endpoint {r['endpoint_version']} ({r['protocol']}, {r['bytes'] / 1e3:.0f} kB) in "
+            f"{r['latency_ms']:.1f} ms; {'equal to the file' if same else 'DIFFERENT from the file'} (positions "
+            f"within {r['max_position_error_m']:.0e} m) and {r['marker_points']:,} Marker points")
 
 
 def calibrate_demo_session(session, out: Path, cfg: Config, show_progress: bool) -> tuple[Path, Path, str]:

@@ -23,7 +23,7 @@ MESH_F1_MIN = 0.65
 
 def test_quick_demo_calibrates_colourises_and_meshes(tmp_path: Path):
     summary = run_demo(tmp_path, Config(), size="quick", seed=103, show_progress=False)
-    assert list(summary) == ["sim", "drivers", "calib", "fusion", "mesh", "outputs"]
+    assert list(summary) == ["sim", "drivers", "calib", "fusion", "mesh", "serve", "outputs"]
     gt = tmp_path / "session" / "gt"
     K, K_true = read_camera_yaml(tmp_path / "camera.yaml").K, read_camera_yaml(gt / "camera.yaml").K
     # Six ChArUco images are few for intrinsics: the principal point is known to 1-2 px (the report's sigma).
@@ -45,6 +45,10 @@ def test_quick_demo_calibrates_colourises_and_meshes(tmp_path: Path):
     f1 = re.search(r"blind spots vs truth P ([\d.]+) R ([\d.]+) F1 ([\d.]+)", summary["mesh"])
     assert f1, summary["mesh"]
     assert float(f1[3]) > MESH_F1_MIN, summary["mesh"]
+    # The serve step: the simplified mesh as the fake Unity client decoded it, equal to the file.
+    n = int(re.search(r"([\d,]+) vertices,", summary["serve"])[1].replace(",", ""))
+    assert n == len(read_ply(tmp_path / "mesh" / "mesh_simplified.ply")[0]["x"]) > 1000, summary["serve"]
+    assert "equal to the file" in summary["serve"] and "ROS-TCP-Endpoint v0.7.0 (ros1" in summary["serve"]
 
 
 def test_demo_session_is_reused_until_its_inputs_change(tmp_path: Path):
