@@ -12,7 +12,7 @@ processes' threads, one clock. Printed per speed: frames in / dropped, mesh vers
 mapping time per frame, latency p50 / p95, peak RSS. Throughput: the highest speed with nothing dropped, as a
 multiple of the sensor rate. Target (issue 14): p95 under 3 s at 1x.
 
-    .venv/bin/python bench/bench_live.py [--speeds 1,2,4] [--seed 101] [--set mesh.fast_cell_m=0.12 ...]
+    .venv/bin/python bench/bench_live.py [--speeds 1,2,4] [--seed 101] [--small-duration 30] [--set mesh.fast_cell_m=0.12]
 """
 
 from __future__ import annotations
@@ -71,6 +71,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", default="1,2,4", help="replay speeds, comma-separated")
     ap.add_argument("--seed", type=int, default=101)
+    ap.add_argument("--small-duration", type=float, metavar="S", help="simulate a longer walk in the small room "
+                    "(sim.small_duration_s; default the simulator's 6 s): peak RSS against session length")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration overrides")
     ap.add_argument("--child", nargs=2, metavar=("SESSION", "SPEED"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -78,10 +80,17 @@ def main() -> int:
         print(json.dumps(child(Path(args.child[0]), float(args.child[1]), args.set)), flush=True)
         return 0
 
+    import dataclasses
+
     from limrsf.config import Config
 
     print(machine_line())
-    session = cached_session(f"small-{args.seed}", Config(), args.seed, True)
+    cfg = Config()
+    name = f"small-{args.seed}"
+    if args.small_duration:
+        cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, small_duration_s=args.small_duration))
+        name += f"-{args.small_duration:g}s"
+    session = cached_session(name, cfg, args.seed, True)
     rows = []
     for speed in (float(s) for s in args.speeds.split(",")):
         cmd = [sys.executable, __file__, "--child", str(session), str(speed)] + [f"--set={s}" for s in args.set]
@@ -91,7 +100,8 @@ def main() -> int:
             return 1
         rows.append(json.loads(r.stdout.strip().splitlines()[-1]))
         print(f"  {speed:g}x done: {rows[-1]}", file=sys.stderr, flush=True)
-    print(f"\nsmall room, seed {args.seed}, 1024x10 (10 Hz); configuration overrides: {', '.join(args.set) or 'none'}\n")
+    print(f"\nsmall room, seed {args.seed}, {rows[0]['frames_in'] / 10:g} s walk, 1024x10 (10 Hz); configuration "
+          f"overrides: {', '.join(args.set) or 'none'}\n")
     print("| replay speed | frames in | dropped | mesh versions | mesh s / version | frame ms p50 / p95 | "
           "scan-to-hologram p50 / p95 s | peak RSS MB |")
     print("|---|---|---|---|---|---|---|---|")
