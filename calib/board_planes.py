@@ -17,7 +17,7 @@ again (and once more if they changed) -> uncertainty -> result.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -58,6 +58,9 @@ class BoardView:
     lidar_points: np.ndarray  # (N, 3) returns on the board, LiDAR frame
     lidar_candidates: tuple[np.ndarray, np.ndarray]  # two T_lidar_board (half a turn apart)
     n_frames: int = 1  # LiDAR frames whose board returns are pooled in lidar_points
+    outline: np.ndarray | None = None  # (4, 3) the board's outer corners in its frame (BoardSpec.outer_corners)
+    edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3)))  # (E, 2, 3) ring ends on the board
+    # (calib.board_edges: p_on, p_prev), from one frame (every frame of a held board has the same edges)
 
     @property
     def object_points(self) -> np.ndarray:

@@ -20,8 +20,9 @@ from scipy.spatial.transform import Rotation
 
 from limrsf.board_capture import ViewCapture
 from limrsf.boards import BoardSpec, parse_board
+from limrsf.calib.board_edges import edges_of_board
 from limrsf.calib.board_planes import BoardView, board_pose_in_camera, solve_board_views
-from limrsf.calib.lidar_board import LidarBoard, find_board_in_frame, find_board_near
+from limrsf.calib.lidar_board import LidarBoard, ScanPattern, find_board_in_frame, find_board_near
 from limrsf.calib.pnp import ExtrinsicResult
 from limrsf.calib.targets import detect_images
 from limrsf.camera import CameraModel, check_image_size
@@ -41,6 +42,8 @@ class SessionViews:
     guided: list[str] = field(default_factory=list)  # image files whose LiDAR board was found by prediction
     first: tuple[str, list[LidarFrame]] | None = None  # an image's name and its LiDAR frames, for the overlay
     load_image: Callable[[str], np.ndarray] = read_image  # the RGB image of a name in `used` (a file, by default)
+    pairs: dict[str, str] = field(default_factory=dict)  # a views folder: image file -> its point cloud file
+    unpaired: list[str] = field(default_factory=list)  # ... and the files in it that paired with nothing
 
 
 def frame_stamp(f: LidarFrame) -> int:
@@ -56,27 +59,45 @@ def _same_plane(a: LidarBoard, b: LidarBoard, cfg: ExtrinsicsConfig) -> bool:
     return angle <= cfg.hold_angle_tol_deg and offset <= cfg.hold_plane_tol_m
 
 
+def _find_board(f: LidarFrame, meta, spec: BoardSpec, near_m: float | None, guess: np.ndarray | None) -> LidarBoard:
+    """The board in one frame: where `guess` (a T_lidar_board) predicts it, else in the whole frame, first among
+    the candidates at the range the camera sees it at (`near_m`), then among all (a rig whose camera and LiDAR are
+    further apart than `lidar_board.RANGE_GATE_M`)."""
+    if guess is not None:
+        return find_board_near(f.points(), spec, guess, pattern=ScanPattern.of_frame(f, meta))
+    if near_m is not None:
+        try:
+            return find_board_in_frame(f, meta, spec, near_m=near_m)
+        except CalibrationError:
+            pass
+    return find_board_in_frame(f, meta, spec)
+
+
 def pooled_board_view(spec: BoardSpec, ids: np.ndarray, uv: np.ndarray, frames: list[LidarFrame], meta,
-                      cfg: ExtrinsicsConfig = ExtrinsicsConfig(), guess: np.ndarray | None = None) -> BoardView | None:
+                      cfg: ExtrinsicsConfig = ExtrinsicsConfig(), guess: np.ndarray | None = None,
+                      near_m: float | None = None) -> BoardView | None:
     """One view: detected corners plus the board returns of the LiDAR frames that saw the board held still.
 
     `frames` are ordered nearest the image first; the nearest frame that shows the board is the reference, and
     every other frame whose board agrees with it (`_same_plane`) adds its returns: the board held still over
     several frames gives several times the returns, which is what pins the plane (and so the rotation) down,
     while frames in which the board was still moving are left out. None when no frame shows the board.
-    With `guess` (a predicted T_lidar_board) the board is looked for only where it is predicted.
+    With `guess` (a predicted T_lidar_board) the board is looked for only where it is predicted; `near_m` is the
+    camera's range to the board's centre (`_find_board`).
     """
-    found = []
+    found, first = [], None
     for f in frames:
         try:
-            found.append(find_board_in_frame(f, meta, spec) if guess is None else find_board_near(f.points(), spec, guess))
+            found.append(_find_board(f, meta, spec, near_m, guess))
         except LimrsfError:
             continue
+        first = first or f
     if not found:
         return None
     held = [b for b in found if _same_plane(found[0], b, cfg)]
     return BoardView(spec.corner_points(), np.asarray(ids), np.asarray(uv, float),
-                     np.concatenate([b.points for b in held]), found[0].candidates(), len(held))
+                     np.concatenate([b.points for b in held]), found[0].candidates(), len(held),
+                     spec.outer_corners(), edges_of_board(first, meta, found[0].points))
 
 
 def board_views(captures: list[ViewCapture], cam: CameraModel, meta, cfg: ExtrinsicsConfig,
@@ -90,7 +111,7 @@ def board_views(captures: list[ViewCapture], cam: CameraModel, meta, cfg: Extrin
     out = out if out is not None else SessionViews([])
     pending = []
     for c in captures:
-        view = pooled_board_view(c.spec, c.ids, c.uv, c.frames, meta, cfg)
+        view = pooled_board_view(c.spec, c.ids, c.uv, c.frames, meta, cfg, near_m=camera_range_m(cam, c))
         if view is None:
             out.skipped[c.name] = "board not found in the LiDAR frames of this image"
             pending.append(c)
@@ -106,6 +127,16 @@ def board_views(captures: list[ViewCapture], cam: CameraModel, meta, cfg: Extrin
                 out.guided.append(c.name)
                 _add(out, c, view)
     return out
+
+
+def camera_range_m(cam: CameraModel, c: ViewCapture) -> float | None:
+    """The distance from the camera to the centre of the board of a capture (its corners' PnP pose), or None
+    when the pose cannot be solved."""
+    try:
+        T_cb = board_pose_in_camera(cam, c.spec.corner_points(), c.ids, c.uv)
+    except (CalibrationError, cv2.error):
+        return None
+    return float(np.linalg.norm(apply(T_cb, c.spec.board_centre[None])[0]))
 
 
 def _add(out: SessionViews, c: ViewCapture, view: BoardView) -> None:
@@ -200,6 +231,31 @@ def calibrate_session(session_dir: str | Path, cam: CameraModel, cfg: Config, sh
         return solve_board_views(cam, sv.views, cfg.extrinsics), sv
 
 
+def calibrate_views(views: str | Path, cam: CameraModel, cfg: Config, board: BoardSpec | None,
+                    show_progress: bool = False, camera_path: str | Path | None = None,
+                    lidar_topic: str | None = None, camera_topic: str | None = None,
+                    ) -> tuple[ExtrinsicResult, SessionViews]:
+    """T_camera_lidar from `--views`: a folder of board views (an image and a point cloud per pose,
+    `calib.folder_views`) or a ROS bag of the board moved and held still (`calib.held_board`), opened through the
+    source protocol (`drivers.sources.open_source`). `board` is required: neither names its board."""
+    from limrsf.calib.folder_views import folder_board_views
+    from limrsf.calib.held_board import recording_board_views
+    from limrsf.drivers.sources import open_source
+
+    if board is None:
+        raise InputError("board views name no calibration board: give it with --board SPEC", views)
+    with open_source(views, lidar_topic, camera_topic) as source:
+        if source.kind == "views":
+            sv = folder_board_views(source, board, cam, cfg, show_progress, camera_path)
+        elif source.kind == "bag":
+            sv = recording_board_views(source, board, cam, cfg, show_progress, camera_path)
+        else:
+            raise InputError(f"--views takes a folder of board views (images with point clouds) or a ROS bag, not a "
+                             f"{source.kind}", views)
+    with naming(views):
+        return solve_board_views(cam, sv.views, cfg.extrinsics), sv
+
+
 # ---- outputs a person checks -------------------------------------------------------------------------------
 
 
@@ -241,6 +297,39 @@ def overlay_image(image_rgb: np.ndarray, points_lidar: np.ndarray, T_camera_lida
     return out
 
 
+def _view_counts(res: ExtrinsicResult, sv: SessionViews) -> dict:
+    """JSON keys of board views (design.md): `n_views` (images, or a folder's pairs), `n_views_used`,
+    `rejected_views` (names) with `rejected_why` (name -> why), and a folder's `pairs` and `unpaired` files."""
+    why = dict(sv.skipped)
+    for k in res.rejected_views:
+        why[sv.used[k]] = "its LiDAR board disagrees with the other views (another plane taken for the board?)"
+    out = {"n_views": len(sv.used) + len(sv.skipped), "n_views_used": len(sv.views) - len(res.rejected_views),
+           "rejected_views": list(why), "rejected_why": why}
+    if sv.pairs:
+        out.update(pairs=sv.pairs, unpaired=sv.unpaired)
+    return out
+
+
+WEAK_DIRECTION_WARN_M = 0.01  # a translation direction the views fix worse than this (1-sigma) is warned of
+
+
+def weakest_direction(covariance: np.ndarray) -> dict:
+    """JSON keys of the translation's weakest direction: `weakest_direction` (unit vector, camera frame, the
+    largest-variance eigenvector of the translation block of the (6, 6) covariance, sign chosen so that its
+    largest component is positive), its 1-sigma `sigma_weakest_m`, and `warnings` (when that exceeds
+    WEAK_DIRECTION_WARN_M: board planes fix the translation only along the normals the views span)."""
+    w, v = np.linalg.eigh(np.asarray(covariance)[3:, 3:])
+    d = v[:, -1] * np.sign(v[np.argmax(np.abs(v[:, -1])), -1])
+    sigma = float(np.sqrt(max(w[-1], 0.0)))
+    out = {"weakest_direction": d.tolist(), "sigma_weakest_m": sigma, "warnings": []}
+    if sigma > WEAK_DIRECTION_WARN_M:
+        out["warnings"].append(
+            f"the translation along ({d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}) (camera frame) is fixed to only "
+            f"{100 * sigma:.1f} cm (1-sigma): the boards' normals span too few directions; add views with the "
+            "board tilted the other ways (up, down, left, right)")
+    return out
+
+
 class ExtrinsicsReport(dict):
     """The JSON report of `run_extrinsics` (flat keys, design.md), and its human summary."""
 
@@ -250,23 +339,37 @@ class ExtrinsicsReport(dict):
                  f"({self['method']}), rms {self['rms_px']:.3f} px",
                  f"  translation {t[0]:+.4f} {t[1]:+.4f} {t[2]:+.4f} m, 1-sigma {self['sigma_rotation_deg']:.4f} deg / "
                  f"{1000 * self['sigma_translation_m']:.2f} mm"]
+        if "sigma_weakest_m" in self:
+            d = self["weakest_direction"]
+            lines.append(f"  weakest direction ({d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}): 1-sigma "
+                         f"{1000 * self['sigma_weakest_m']:.2f} mm")
+        lines += [f"  warning: {w}" for w in self.get("warnings", ())]
         if "views_used" in self:
             guided = len(self["views_found_by_prediction"])
             lines.append(f"  board views used {self['views_used']}"
                          + (f" ({guided} found in the LiDAR where predicted)" if guided else "")
                          + f", skipped {len(self['views_skipped'])}"
                          + (f"; overlay {self['overlay']}" if "overlay" in self else ""))
+        if "pairs" in self:
+            lone = self["unpaired"]
+            lines.append(f"  views folder: {len(self['pairs'])} image/cloud pairs"
+                         + (f"; unpaired: {', '.join(Path(n).name for n in lone[:6])}"
+                            + (f" and {len(lone) - 6} more" if len(lone) > 6 else "") if lone else ""))
+        for name, why in list(self.get("rejected_why", {}).items())[:4]:
+            lines.append(f"  left out {Path(name).name}: {why}")
         return lines + ["  " + self["tf2_static_transform_publisher"]]
 
 
 def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_csv: str | Path | None = None,
                    session: str | Path | None = None, show_progress: bool = False, board: str | None = None,
-                   lidar_topic: str | None = None, camera_topic: str | None = None) -> ExtrinsicsReport:
+                   lidar_topic: str | None = None, camera_topic: str | None = None,
+                   views: str | Path | None = None) -> ExtrinsicsReport:
     """`limrsf calib extrinsics`: solve, write extrinsics.yaml, the overlay image and the provenance; return the
     JSON report.
 
-    `session` is a session folder or a ROS bag of board views; `board` (a SPEC) names a bag's board, or picks
-    one of a session's; `lidar_topic` / `camera_topic` pick a bag's topics.
+    `session` is a session folder or a ROS bag of board views; `views` a folder of board views (an image and a
+    point cloud per pose) or a bag; `board` (a SPEC) names the board of a bag or a views folder, or picks one of a
+    session's; `lidar_topic` / `camera_topic` pick a bag's topics.
     """
     from limrsf.provenance import write_provenance
 
@@ -285,9 +388,14 @@ def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_
         report["source"] = str(pairs_csv)
     else:
         spec = parse_board(board) if board is not None else None
-        res, sv = calibrate_session(session, cam, cfg, show_progress, camera_yaml, spec, lidar_topic, camera_topic)
-        report.update(source=str(session), views_used=len(sv.views), views_skipped=sv.skipped,
-                      views_found_by_prediction=sv.guided, lidar_frames_used=sv.lidar_frames_used, view_images=sv.used)
+        if views is not None:
+            res, sv = calibrate_views(views, cam, cfg, spec, show_progress, camera_yaml, lidar_topic, camera_topic)
+        else:
+            res, sv = calibrate_session(session, cam, cfg, show_progress, camera_yaml, spec, lidar_topic, camera_topic)
+        report.update(source=str(views if views is not None else session), views_used=len(sv.views),
+                      views_skipped=sv.skipped, views_found_by_prediction=sv.guided,
+                      lidar_frames_used=sv.lidar_frames_used, view_images=sv.used)
+        report.update(_view_counts(res, sv))
         if sv.first is not None:
             image_name, lframes = sv.first
             ov = overlay_image(sv.load_image(image_name), lframes[0].points(), res.T_camera_lidar, cam)
@@ -298,9 +406,12 @@ def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_
             report["overlay"] = str(ov_path)
     write_extrinsics_yaml(out, res.T_camera_lidar, res.image.rms_px, res.uncertainty.sigma_rotation_deg,
                           res.uncertainty.sigma_translation_m, res.image.n_correspondences)
+    counts = {k: report[k] for k in ("rejected_views", "rejected_why") if k in report}
     report.update(res.report())
+    report.update(weakest_direction(res.uncertainty.covariance))
+    report.update(counts)  # the views' names and reasons, not the solver's indices
     report.update(ros_snippets(res.T_camera_lidar))
     report["extrinsics"] = str(out)
-    write_provenance(out, cfg, [camera_yaml, pairs_csv, session], stage="calib extrinsics",
+    write_provenance(out, cfg, [camera_yaml, pairs_csv, session, views], stage="calib extrinsics",
                      outputs=[report["overlay"]] if "overlay" in report else ())
     return ExtrinsicsReport(report)

@@ -21,11 +21,14 @@ import open3d as o3d
 from limrsf.boards import BoardSpec
 from limrsf.errors import CalibrationError
 
-MAX_RANGE_M = 6.0  # boards further away get too few rings to fit
+MAX_RANGE_M = 6.0  # boards further away get too few rings to fit (OS0-32: 4 rings on a 1.1 m side at 5.5 m) ...
+MAX_RANGE_CAP_M = 20.0  # ... a denser sensor looks further, until MIN_RINGS_ON_BOARD rings span the short side
+MIN_RINGS_ON_BOARD = 4.0
 PLANE_THRESHOLD_M = 0.03  # RANSAC inlier distance (3 sigma of the OS0-32's range noise)
-RING_GAP_RAD = np.radians(2.9)  # OS0-32: 90 degrees over 32 rings
+RING_GAP_RAD = np.radians(2.9)  # OS0-32: 90 degrees over 32 rings; for clouds that show no beams
 CLUSTER_EPS_RING_GAPS = 1.5
 CLUSTER_EPS_MIN_M = 0.05
+CLUSTER_EPS_NEIGHBOUR_GAPS = 3.0  # a cloud without beams: DBSCAN radius in median neighbour spacings
 COLUMN_GAP_RAD = 2 * np.pi / 1024  # 1024 columns; at 512 the radius below still spans two columns
 ISOLATION_COLUMN_GAPS = 4.0
 ISOLATION_MIN_NEIGHBOURS = 2  # fewer neighbours (itself not counted) within that radius: an isolated point
@@ -34,13 +37,53 @@ MAX_PLANES = 12
 RANSAC_ITERATIONS = 300
 RANSAC_SCORE_SAMPLE = 2000
 PLANES_PER_SEGMENT = 4
-SIZE_TOLERANCE = (0.2, 0.45)  # relative width / height mismatch allowed (height: sparse rings)
+SIZE_TOLERANCE = (0.2, 0.45)  # relative width / height mismatch allowed (height: sparse rings) ...
+SIZE_TOLERANCE_RING_GAPS = 1.5  # ... or this many ring gaps at the board's range, for sparser sensors
 OVERSIZE = (1.05, 0.05)  # at most this factor plus this many metres larger: range noise along tilted rays
 # spreads a board's returns over its edges by a centimetre or two on each side
+RANGE_GATE_M = 0.5  # a candidate further than this from the range the camera sees the board at is another thing
 JUMP_M = 0.05  # neighbouring pixels further apart in range than this (+ a fraction of the range) are cut apart
 JUMP_FRACTION = 0.05  # a board tilted 40 degrees at 3 m steps ~10 cm between rings
 GUIDED_OUTLINE_M = 0.02  # a predicted board's outline is grown by this much (the size check allows 5 %)
 GUIDED_BAND_M = 0.05  # ... and returns this far off its plane are kept (then the RANSAC band applies)
+
+
+@dataclass(frozen=True)
+class ScanPattern:
+    """How densely a LiDAR samples, which the board finder's radii and tolerances follow: the angle between
+    neighbouring beams (rings) and between neighbouring columns, radians. `from_beams` False: an unorganised
+    cloud without beams, whose spacing comes from its points."""
+
+    ring_gap_rad: float = float(RING_GAP_RAD)
+    column_gap_rad: float = float(COLUMN_GAP_RAD)
+    from_beams: bool = True
+
+    @classmethod
+    def of_frame(cls, frame, meta=None) -> ScanPattern:
+        """The pattern of a frame: from the Ouster metadata (beam altitudes, columns), else from an organised
+        frame's own rows (the median elevation of each row's returns) and width; a 1 x N frame has none."""
+        H, W = frame.shape
+        if meta is not None:
+            alt = meta.altitude_rad
+            return cls(float(np.ptp(alt)) / max(len(alt) - 1, 1), 2 * np.pi / meta.columns)
+        if H == 1:
+            return cls(from_beams=False)
+        ret = frame.returns
+        el = np.arctan2(frame.xyz[..., 2], np.hypot(frame.xyz[..., 0], frame.xyz[..., 1]))
+        rows = np.flatnonzero(ret.sum(axis=1) >= 3)
+        if len(rows) < 2:
+            return cls(column_gap_rad=2 * np.pi / W)
+        med = np.array([np.median(el[r][ret[r]]) for r in rows])  # one median per row: H is at most a few hundred
+        return cls(float(abs(med[-1] - med[0])) / float(rows[-1] - rows[0]), 2 * np.pi / W)
+
+    def max_range_m(self, spec: BoardSpec) -> float:
+        """How far a board can be and still show MIN_RINGS_ON_BOARD rings along its short side (at least
+        MAX_RANGE_M, at most MAX_RANGE_CAP_M)."""
+        reach = min(spec.outer_size_m) / (MIN_RINGS_ON_BOARD * self.ring_gap_rad)
+        return float(np.clip(reach, MAX_RANGE_M, MAX_RANGE_CAP_M))
+
+
+DEFAULT_PATTERN = ScanPattern()
 
 
 @dataclass(frozen=True)
@@ -94,7 +137,7 @@ def _rectangle(pts: np.ndarray, n: np.ndarray, d: float, spec: BoardSpec) -> tup
     return centre, float(w), float(h), e1
 
 
-def _trim(cl: np.ndarray, spec: BoardSpec) -> np.ndarray:
+def _trim(cl: np.ndarray, spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTERN) -> np.ndarray:
     """Drop points further from the cluster's median than the board's half diagonal (other surfaces that
     graze the board's plane at its rim), and isolated points: a noise tail of a wall just behind the board
     falls inside the plane's band now and then, and one such point a ring gap off the edge widens the
@@ -105,29 +148,41 @@ def _trim(cl: np.ndarray, spec: BoardSpec) -> np.ndarray:
     cl = cl[np.linalg.norm(cl - np.median(cl, axis=0), axis=1) <= 1.05 * half_diag]
     if len(cl) < MIN_POINTS:
         return cl
-    radius = ISOLATION_COLUMN_GAPS * COLUMN_GAP_RAD * float(np.median(np.linalg.norm(cl, axis=1)))
-    counts = cKDTree(cl).query_ball_point(cl, radius, return_length=True)
+    tree = cKDTree(cl)
+    if pattern.from_beams:
+        radius = ISOLATION_COLUMN_GAPS * pattern.column_gap_rad * float(np.median(np.linalg.norm(cl, axis=1)))
+    else:  # no columns: the points' own spacing
+        radius = ISOLATION_COLUMN_GAPS * float(np.median(tree.query(cl, k=2)[0][:, 1]))
+    counts = tree.query_ball_point(cl, radius, return_length=True)
     return cl[counts > ISOLATION_MIN_NEIGHBOURS]
 
 
-def _match(cl: np.ndarray, spec: BoardSpec) -> float | None:
-    """How far a planar cluster's extent is from the board's (lower is better), None if it is no board."""
+def _match(cl: np.ndarray, spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTERN,
+           near_m: float | None = None) -> float | None:
+    """How far a planar cluster's extent is from the board's (lower is better), None if it is no board (or, with
+    `near_m`, the range the camera sees the board at, one further than RANGE_GATE_M from it)."""
     W, H = spec.outer_size_m
     long_side, short_side = max(W, H), min(W, H)
     if len(cl) < MIN_POINTS:
+        return None
+    r = float(np.median(np.linalg.norm(cl, axis=1)))
+    if near_m is not None and abs(r - near_m) > RANGE_GATE_M:
         return None
     n, d, rms = fit_plane(cl)
     if rms > PLANE_THRESHOLD_M:
         return None
     _, w, h, _ = _rectangle(cl, n, d, spec)
     ew, eh = abs(w - long_side) / long_side, abs(h - short_side) / short_side
-    if ew <= SIZE_TOLERANCE[0] and eh <= SIZE_TOLERANCE[1] and w <= long_side * OVERSIZE[0] + OVERSIZE[1] \
+    # A sparse sensor's rings miss up to a gap at each edge: the allowed shortfall grows with the ring gap there.
+    tol_w = max(SIZE_TOLERANCE[0], SIZE_TOLERANCE_RING_GAPS * pattern.ring_gap_rad * r / long_side)
+    tol_h = max(SIZE_TOLERANCE[1], SIZE_TOLERANCE_RING_GAPS * pattern.ring_gap_rad * r / short_side)
+    if ew <= tol_w and eh <= tol_h and w <= long_side * OVERSIZE[0] + OVERSIZE[1] \
             and h <= short_side * OVERSIZE[0] + OVERSIZE[1]:
         return ew + eh
     return None
 
 
-def range_segments(xyz: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
+def range_segments(xyz: np.ndarray, valid: np.ndarray, max_range_m: float = MAX_RANGE_M) -> list[np.ndarray]:
     """Split a destaggered (H, W, 3) image into segments bounded by depth jumps; (N, 3) points per segment.
 
     Neighbouring pixels (left/right, with the revolution wrapping around, and up/down) are joined when their
@@ -138,7 +193,7 @@ def range_segments(xyz: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
 
     H, W = valid.shape
     r = np.linalg.norm(xyz, axis=2)
-    ok = valid & (r > 0) & (r < MAX_RANGE_M)
+    ok = valid & (r > 0) & (r < max_range_m)
     thr = JUMP_M + JUMP_FRACTION * r
     idx = np.arange(H * W).reshape(H, W)
     a_h, b_h = idx, np.roll(idx, -1, axis=1)  # right neighbour, wrapping
@@ -194,7 +249,20 @@ def ransac_plane(points: np.ndarray, threshold_m: float, iterations: int, rng: n
     return inl
 
 
-def _planar_clusters(points: np.ndarray, max_planes: int, rng: np.random.Generator) -> list[np.ndarray]:
+def _cluster_eps(plane_pts: np.ndarray, pattern: ScanPattern) -> float:
+    """DBSCAN radius joining a plane's neighbouring returns: a ring gap and a half at their range (the gap
+    grows with range), or for a cloud without beams a few of its median neighbour spacings."""
+    if pattern.from_beams:
+        return max(CLUSTER_EPS_MIN_M, CLUSTER_EPS_RING_GAPS * pattern.ring_gap_rad
+                   * float(np.median(np.linalg.norm(plane_pts, axis=1))))
+    from scipy.spatial import cKDTree
+
+    spacing = float(np.median(cKDTree(plane_pts).query(plane_pts, k=2)[0][:, 1]))
+    return max(CLUSTER_EPS_MIN_M, CLUSTER_EPS_NEIGHBOUR_GAPS * spacing)
+
+
+def _planar_clusters(points: np.ndarray, max_planes: int, rng: np.random.Generator,
+                     pattern: ScanPattern = DEFAULT_PATTERN) -> list[np.ndarray]:
     """Peel up to `max_planes` RANSAC planes off `points`; each plane's inliers split into connected clusters."""
     out = []
     rest = points
@@ -205,20 +273,22 @@ def _planar_clusters(points: np.ndarray, max_planes: int, rng: np.random.Generat
         if len(inl) < MIN_POINTS:
             break
         plane_pts = rest[inl]
-        # Neighbours on a plane are at most a ring gap apart: the gap grows with range.
-        eps = max(CLUSTER_EPS_MIN_M, CLUSTER_EPS_RING_GAPS * RING_GAP_RAD * float(np.median(np.linalg.norm(plane_pts, axis=1))))
+        eps = _cluster_eps(plane_pts, pattern)
         labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(plane_pts)).cluster_dbscan(eps, 5))
         out += [plane_pts[labels == lab] for lab in np.unique(labels[labels >= 0]) if (labels == lab).sum() >= MIN_POINTS]
         rest = np.delete(rest, inl, axis=0)
     return out
 
 
-def _best_board(clusters: list[np.ndarray], spec: BoardSpec) -> LidarBoard:
-    trimmed = [_trim(cl, spec) for cl in clusters]
-    scored = [(score, cl) for cl in trimmed if (score := _match(cl, spec)) is not None]
+def _best_board(clusters: list[np.ndarray], spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTERN,
+                near_m: float | None = None) -> LidarBoard:
+    trimmed = [_trim(cl, spec, pattern) for cl in clusters]
+    scored = [(score, cl) for cl in trimmed if (score := _match(cl, spec, pattern, near_m)) is not None]
     if not scored:
         W, H = spec.outer_size_m
-        raise CalibrationError(f"no {W:.2f} x {H:.2f} m board-sized plane within {MAX_RANGE_M:g} m of the LiDAR")
+        where = f"within {pattern.max_range_m(spec):.1f} m of the LiDAR" + (
+            "" if near_m is None else f" and {RANGE_GATE_M:g} m of the {near_m:.2f} m the camera sees it at")
+        raise CalibrationError(f"no {W:.2f} x {H:.2f} m board-sized plane {where}")
     return _board_from_cluster(min(scored, key=lambda sc: sc[0])[1], spec)
 
 
@@ -245,7 +315,7 @@ def row_shifts(frame) -> np.ndarray:
     return np.where(have, np.rint(rel), 0).astype(np.int64)
 
 
-def _destagger(frame, meta) -> tuple[np.ndarray, np.ndarray]:
+def destaggered(frame, meta) -> tuple[np.ndarray, np.ndarray]:
     """(xyz, returns) of an organised frame destaggered by its metadata, else by `row_shifts`."""
     from limrsf.drivers.ouster_geometry import destagger
 
@@ -257,35 +327,49 @@ def _destagger(frame, meta) -> tuple[np.ndarray, np.ndarray]:
     return frame.xyz[rows, cols], frame.returns[rows, cols]
 
 
-def find_board_in_frame(frame, meta, spec: BoardSpec, seed: int = 0) -> LidarBoard:
-    """Locate the board in an organised LidarFrame (staggered, as read; `meta` its Ouster metadata, or None for a
-    frame without, such as a bag's); unorganised frames use `find_board`.
+def find_board_in_frame(frame, meta, spec: BoardSpec, seed: int = 0, near_m: float | None = None) -> LidarBoard:
+    """Locate the board in a LidarFrame (organised: staggered, as read, `meta` its Ouster metadata or None for a
+    frame without, such as a bag's or a PCD's; 1 x N: `find_board`). `near_m`: the range from the camera to the
+    board's centre, which the LiDAR's differs from by no more than the rig's baseline; candidates elsewhere are
+    left out. Radii and tolerances follow the frame's `ScanPattern`.
 
     Segments are cut at depth jumps first; within a segment (a board close to a wall may join it) planes are
     peeled as in `find_board`.
     """
+    pattern = ScanPattern.of_frame(frame, meta)
     if frame.shape[0] == 1:
-        return find_board(frame.points(), spec, seed)
+        return find_board(frame.points(), spec, seed, pattern, near_m)
     rng = np.random.default_rng(seed)
-    segments = range_segments(*_destagger(frame, meta))
+    segments = range_segments(*destaggered(frame, meta), pattern.max_range_m(spec))
     diag = float(np.hypot(*spec.outer_size_m))
     extent = [float(np.linalg.norm(seg.max(axis=0) - seg.min(axis=0))) for seg in segments]
     # A board held in the air is a segment of its own: try those first, peel big segments only if need be.
     small = [seg for seg, e in zip(segments, extent) if e <= 1.5 * diag]
     try:
-        return _best_board([c for seg in small for c in _planar_clusters(seg, 1, rng)], spec)
+        return _best_board([c for seg in small for c in _planar_clusters(seg, 1, rng, pattern)], spec, pattern, near_m)
     except CalibrationError:
         large = [seg for seg, e in zip(segments, extent) if e > 1.5 * diag]
-        return _best_board([c for seg in large for c in _planar_clusters(seg, PLANES_PER_SEGMENT, rng)], spec)
+        return _best_board([c for seg in large for c in _planar_clusters(seg, PLANES_PER_SEGMENT, rng, pattern)],
+                           spec, pattern, near_m)
 
 
-def find_board(points: np.ndarray, spec: BoardSpec, seed: int = 0) -> LidarBoard:
-    """Locate `spec`'s board among (N, 3) LiDAR-frame points; CalibrationError if no board-sized plane is there."""
-    pts = points[(np.linalg.norm(points, axis=1) < MAX_RANGE_M) & np.all(np.isfinite(points), axis=1)]
-    return _best_board(_planar_clusters(pts, MAX_PLANES, np.random.default_rng(seed)), spec)
+def find_board(points: np.ndarray, spec: BoardSpec, seed: int = 0, pattern: ScanPattern = DEFAULT_PATTERN,
+               near_m: float | None = None) -> LidarBoard:
+    """Locate `spec`'s board among (N, 3) LiDAR-frame points; CalibrationError if no board-sized plane is there.
+
+    With `near_m` (the camera's range to the board) only points within RANGE_GATE_M of that range, grown by the
+    board's half diagonal, are searched: the planes near where the camera says the board is.
+    """
+    r = np.linalg.norm(points, axis=1)
+    keep = (r < pattern.max_range_m(spec)) & np.all(np.isfinite(points), axis=1) & (r > 0)
+    if near_m is not None:
+        keep &= np.abs(r - near_m) < RANGE_GATE_M + 0.5 * float(np.hypot(*spec.outer_size_m))
+    return _best_board(_planar_clusters(points[keep], MAX_PLANES, np.random.default_rng(seed), pattern), spec,
+                       pattern, near_m)
 
 
-def find_board_near(points: np.ndarray, spec: BoardSpec, T_lidar_board_guess: np.ndarray, seed: int = 0) -> LidarBoard:
+def find_board_near(points: np.ndarray, spec: BoardSpec, T_lidar_board_guess: np.ndarray, seed: int = 0,
+                    pattern: ScanPattern = DEFAULT_PATTERN) -> LidarBoard:
     """The board where a rough extrinsic predicts it: the returns within the predicted outline (grown by
     GUIDED_OUTLINE_M) and near the predicted plane (GUIDED_BAND_M), then the usual plane fit and size check.
 
@@ -298,7 +382,7 @@ def find_board_near(points: np.ndarray, spec: BoardSpec, T_lidar_board_guess: np
     m = GUIDED_OUTLINE_M
     near = ((np.abs(loc[:, 2]) < GUIDED_BAND_M) & (loc[:, 0] > oc[0, 0] - m) & (loc[:, 0] < oc[2, 0] + m)
             & (loc[:, 1] > oc[0, 1] - m) & (loc[:, 1] < oc[2, 1] + m))
-    return _best_board(_planar_clusters(points[near], 1, np.random.default_rng(seed)), spec)
+    return _best_board(_planar_clusters(points[near], 1, np.random.default_rng(seed), pattern), spec, pattern)
 
 
 def _board_from_cluster(cl: np.ndarray, spec: BoardSpec) -> LidarBoard:

@@ -1,4 +1,5 @@
-"""Simulated FLIR Blackfly S: a distorted pinhole camera that renders the textured scene by ray casting.
+"""Simulated cameras: the FLIR Blackfly S (a distorted pinhole) and a 190-degree equidistant fisheye on its sensor,
+rendering the textured scene by ray casting.
 
 The scene is lit uniformly, so a pixel's colour is the albedo of the surface it sees, plus sensor noise.
 """
@@ -9,6 +10,7 @@ import numpy as np
 import open3d as o3d
 from limrsf.camera import CameraModel
 from limrsf.config import CameraConfig
+from limrsf.errors import ConfigError
 from limrsf.datasets.scene import Scene
 
 
@@ -26,6 +28,49 @@ def blackfly_s_model(cfg: CameraConfig) -> CameraModel:
         distortion=tuple(cfg.distortion),
         name="blackfly_s_sim",
     )
+
+
+CAMERA_MODELS = ("blackfly-s", "fisheye190")  # what the simulator's camera can be: limrsf sim room --camera
+# The fisheye: the Blackfly S sensor behind an equidistant lens of about 190 degrees across the image height
+# (theta = 95 degrees at the top and bottom edges), with a mild polynomial (OpenCV fisheye k1..k4).
+FISHEYE_FOV_DEG = 190.0
+FISHEYE_DISTORTION = (0.021, -0.006, 0.0011, -0.0001)
+
+
+def camera_model(name: str, cfg: CameraConfig) -> CameraModel:
+    """The simulated camera `name` (CAMERA_MODELS) on the sensor of `cfg` (size)."""
+    if name == "blackfly-s":
+        return blackfly_s_model(cfg)
+    if name != "fisheye190":
+        raise ConfigError(f"no simulated camera {name!r} (one of {', '.join(CAMERA_MODELS)})")
+    th = np.radians(FISHEYE_FOV_DEG / 2)
+    k1, k2, k3, k4 = FISHEYE_DISTORTION
+    th_d = th * (1 + k1 * th**2 + k2 * th**4 + k3 * th**6 + k4 * th**8)
+    f = float((cfg.height / 2.0) / th_d)
+    return CameraModel(width=cfg.width, height=cfg.height, fx=f, fy=f, cx=(cfg.width - 1) / 2.0 + 3.5,
+                       cy=(cfg.height - 1) / 2.0 - 2.0, distortion_model="equidistant",
+                       distortion=FISHEYE_DISTORTION, name="fisheye190_sim")
+
+
+def camera_rays(cam: CameraModel, step: int = 4) -> np.ndarray:
+    """(H, W, 3) float32 unit rays (camera frame) through every pixel centre: `cam.pixel_rays(step)`, except for an
+    equidistant fisheye, whose rays beyond 90 degrees off the axis have no x/z: those come from the angle itself
+    (theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8) solved by Newton's method), for every pixel."""
+    if cam.distortion_model != "equidistant":
+        return cam.pixel_rays(step=step)
+    v, u = np.mgrid[0: cam.height, 0: cam.width]
+    xd, yd = (u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy
+    th_d = np.hypot(xd, yd)
+    k1, k2, k3, k4 = cam.distortion
+    th = th_d.copy()
+    for _ in range(20):
+        t2 = th * th
+        f = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - th_d
+        df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        th = th - f / df
+    s = np.where(th_d > 1e-12, np.sin(th) / np.maximum(th_d, 1e-12), 1.0)
+    rays = np.stack([xd * s, yd * s, np.cos(th)], axis=2)
+    return (rays / np.linalg.norm(rays, axis=2, keepdims=True)).astype(np.float32)
 
 
 def cast_albedo(scene: Scene, rc, origin: np.ndarray, dirs_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -19,14 +19,15 @@ from limrsf.boards import BoardSpec, parse_board
 from limrsf.camera import CameraModel, write_camera_yaml
 from limrsf.config import Config
 from limrsf.datasets.calib_capture import board_texture, render_board_view, sample_board_poses, scene_with_board, view_truth
-from limrsf.datasets.camera_sim import blackfly_s_model, render, render_albedo
+from limrsf.datasets.camera_sim import camera_model, camera_rays, render, render_albedo
 from limrsf.datasets.coverage import coverage_from_face_returns, save_coverage, write_labelled_points, write_scene_ply
 from limrsf.datasets.handheld import handheld_trajectory
 from limrsf.datasets.lidar_sim import simulate_frames
 from limrsf.datasets.room import Room, build_room
 from limrsf.datasets.scene import Scene
+from limrsf.datasets.views_export import write_truth, write_view
 from limrsf.drivers.ouster import write_frames
-from limrsf.drivers.ouster_meta import OusterMeta, os0_32_meta
+from limrsf.drivers.ouster_meta import OusterMeta, os0_32_meta, simulated_meta
 from limrsf.fileio import atomic_path, make_dir
 from limrsf.frames import half_exposure_ns
 from limrsf.progress import Progress
@@ -45,6 +46,8 @@ GT_POINTS_PER_M2 = 400.0  # density of the labelled ground-truth surface samples
 TRAJECTORY_RATE_HZ = 200.0
 RENDER_THREADS = 2  # ray casting is threaded already; a second frame in flight keeps both cores busy in numpy
 PIXEL_RAY_GRID_STEP = 4  # exact ray every 4 px, interpolated between (error < 0.001 px)
+OTHER_MODELS_MODE = (2048, 10)  # OS0-128 and OS1-64 are simulated at 2048 x 10
+FISHEYE_BOARD_DISTANCE_M = (0.5, 1.3)  # a fisheye sees a board at a third of the pinhole's pixels per metre
 
 
 @dataclass
@@ -56,8 +59,13 @@ class SimResult:
     blind_area_fraction: float
     scene_faces: int
     timings_s: dict[str, float] = field(default_factory=dict)
+    views: Path | None = None  # the views folders written (one subfolder per board)
+    views_only: bool = False  # a LiDAR without a pcap: the views folders are all that was written
 
     def summary_lines(self) -> list[str]:
+        if self.views_only:
+            return [f"views {self.out}: calibration views {self.calib_views} (one folder per board: images/ and "
+                    f"pcd/, truth in gt/), {self.timings_s['total']:.1f} s"]
         return [f"session {self.out}: {self.lidar_frames} LiDAR frames, {self.camera_frames} camera frames, "
                 f"calibration views {self.calib_views}, {self.scene_faces} scene faces, "
                 f"blind area {100 * self.blind_area_fraction:.1f}%, {self.timings_s['total']:.1f} s"]
@@ -91,16 +99,22 @@ class SimWorld:
         return self.room.scene
 
 
-def simulate_room(out: str | Path, cfg: Config, seed: int = 0, small: bool = False, show_progress: bool = True) -> SimResult:
+def simulate_room(out: str | Path, cfg: Config, seed: int = 0, small: bool = False, show_progress: bool = True,
+                  lidar: str = "os0-32", camera: str = "blackfly-s", views: str | Path | None = None) -> SimResult:
     """Simulate the rig walking through the lab and write a session folder to `out`.
 
     The steps: build the world (room, sensors, walk), then write the LiDAR walk, the camera walk, the calibration
-    captures, the ground truth and session.yaml; each step's seconds are in the result's timings.
+    captures, the ground truth and session.yaml; each step's seconds are in the result's timings. `lidar` and
+    `camera` pick the sensors (ouster_meta.LIDAR_MODELS, camera_sim.CAMERA_MODELS); `views` also writes the
+    calibration captures as a folder of board views (`datasets.views_export`; one subfolder per board). The
+    16-beam LiDAR ("vlp16") is no Ouster and has no pcap: its run writes the views folder only, at `out`.
     """
+    if lidar == "vlp16":
+        return simulate_views(out, cfg, seed, small, show_progress, lidar, camera)
     out = make_dir(out)
     timings: dict[str, float] = {}
     t_start = time.monotonic()
-    world = build_world(cfg, seed, small)
+    world = build_world(cfg, seed, small, lidar, camera)
     timings["build"] = time.monotonic() - t_start
     t = time.monotonic()
     n_frames, face_returns = _write_lidar_walk(out, world, cfg, seed, show_progress)
@@ -109,27 +123,45 @@ def simulate_room(out: str | Path, cfg: Config, seed: int = 0, small: bool = Fal
     n_cam = _render_walk(out / "camera", world, cfg, seed, small, show_progress)
     timings["camera"] = time.monotonic() - t
     t = time.monotonic()
-    calib_counts = _calibration_captures(out, world, cfg, seed, small, show_progress)
+    calib_counts = _calibration_captures(out, world, cfg, seed, small, show_progress,
+                                         None if views is None else Path(views))
     timings["calibration"] = time.monotonic() - t
     t = time.monotonic()
     blind_area, n_gt_points = _write_ground_truth(out / "gt", world, face_returns, cfg, seed)
     timings["ground_truth"] = time.monotonic() - t
     _write_session_yaml(out, world, seed, small, n_frames, n_cam, calib_counts, blind_area, n_gt_points)
-    write_provenance(out, cfg, stage="sim room", parameters={"seed": int(seed), "small": bool(small)})
+    params = {"seed": int(seed), "small": bool(small)}
+    if lidar != "os0-32":
+        params["lidar"] = lidar
+    if camera != "blackfly-s":
+        params["camera"] = camera
+    if views is not None:
+        params["views"] = str(views)
+    write_provenance(out, cfg, stage="sim room", parameters=params)
     timings["total"] = time.monotonic() - t_start
     return SimResult(out, n_frames, n_cam, {k: v[1] for k, v in calib_counts.items()}, blind_area, world.scene.n_faces,
-                     timings)
+                     timings, None if views is None else Path(views))
 
 
-def build_world(cfg: Config, seed: int, small: bool) -> SimWorld:
-    """The room of `seed` (the small one if `small`), the OS0-32 and Blackfly S of `cfg`, and the handheld walk."""
+def simulated_lidar(model: str, cfg: Config) -> OusterMeta:
+    """The metadata of a simulated LiDAR: the OS0-32 in the mode of `cfg.lidar`, the other Ouster models at
+    OTHER_MODELS_MODE, the 16-beam LiDAR at its own."""
+    if model == "os0-32":
+        return os0_32_meta(cfg.lidar.columns, cfg.lidar.rate_hz, cfg.lidar.udp_profile)
+    cols, rate = OTHER_MODELS_MODE
+    return simulated_meta(model, cols, rate, cfg.lidar.udp_profile)
+
+
+def build_world(cfg: Config, seed: int, small: bool, lidar: str = "os0-32", camera: str = "blackfly-s") -> SimWorld:
+    """The room of `seed` (the small one if `small`), the LiDAR and camera models named (default: the OS0-32 and
+    Blackfly S of `cfg`), and the handheld walk."""
     room = build_room(cfg.sim, small=small, seed=seed)
-    meta = os0_32_meta(cfg.lidar.columns, cfg.lidar.rate_hz, cfg.lidar.udp_profile)
-    cam = blackfly_s_model(cfg.camera)
+    meta = simulated_lidar(lidar, cfg)
+    cam = camera_model(camera, cfg.camera)
     duration = cfg.sim.small_duration_s if small else cfg.sim.duration_s
     traj = handheld_trajectory(room.waypoints_xy, duration, cfg.sim.walk_speed_mps, cfg.sim.carry_height_m,
                                cfg.sim.start_time_ns, seed, TRAJECTORY_RATE_HZ)
-    return SimWorld(room, room.scene.raycasting_scene(), meta, cam, cam.pixel_rays(step=PIXEL_RAY_GRID_STEP),
+    return SimWorld(room, room.scene.raycasting_scene(), meta, cam, camera_rays(cam, step=PIXEL_RAY_GRID_STEP),
                     rig_extrinsic(cfg), traj)
 
 
@@ -245,8 +277,11 @@ def calibration_rig_pose(room: Room, cfg: Config) -> np.ndarray:
 
 
 def _calibration_captures(out: Path, world: SimWorld, cfg: Config, seed: int, small: bool,
-                          show_progress: bool) -> dict[str, tuple[str, int]]:
-    """Board views for both target types: images, one LiDAR frame each, and their truth."""
+                          show_progress: bool, views: Path | None = None,
+                          session: bool = True, only: tuple[str, ...] | None = None) -> dict[str, tuple[str, int]]:
+    """Board views for both target types: images, the LiDAR frames of the board held still, and their truth;
+    with `views` also written as views folders (`views/<board>`, the middle frame of each hold); without
+    `session` only those; `only` names the boards rendered (default both)."""
     room, meta, cam, rays, T_camera_lidar, traj = world.room, world.meta, world.cam, world.rays, world.T_camera_lidar, world.traj
     rng = np.random.default_rng(seed + 4)
     n_views = cfg.sim.small_calib_views if small else cfg.sim.calib_views
@@ -258,6 +293,7 @@ def _calibration_captures(out: Path, world: SimWorld, cfg: Config, seed: int, sm
         ("charuco", parse_board(cfg.sim.charuco_board)),
         ("chessboard", parse_board(cfg.sim.chessboard_board)),
     ]
+    boards = [b for b in boards if only is None or b[0] in only]
     # The rig stands still while the board moves: the room behind the board is rendered once.
     background = render_albedo(room.scene, room.scene.raycasting_scene(), rays, T_map_camera)[0]
     frames = []
@@ -265,7 +301,9 @@ def _calibration_captures(out: Path, world: SimWorld, cfg: Config, seed: int, sm
     first_id = 0
     with ThreadPoolExecutor(max_workers=RENDER_THREADS) as pool, Progress("calibration views", n_views * len(boards), show_progress) as prog:
         for name, spec in boards:
-            poses = sample_board_poses(spec, cam, T_map_camera, room.scene, n_views, rng)
+            poses = (sample_board_poses(spec, cam, T_map_camera, room.scene, n_views, rng)
+                     if cam.distortion_model != "equidistant" else  # a fisheye's boards are held closer
+                     sample_board_poses(spec, cam, T_map_camera, room.scene, n_views, rng, FISHEYE_BOARD_DISTANCE_M))
             texture = board_texture(spec)
 
             def view(k: int, spec=spec, texture=texture, poses=poses, name=name, first_id=first_id):
@@ -275,13 +313,17 @@ def _calibration_captures(out: Path, world: SimWorld, cfg: Config, seed: int, sm
                 view_rng = np.random.default_rng([seed, 4, frame_id])  # independent of thread scheduling
                 img = render_board_view(spec, texture, cam, rays, T_camera_board, background, view_rng,
                                         cfg.camera.noise_sigma_dn, cfg.sim.calib_supersample)
-                write_image(out / "calib" / name / image_name(k), img)
+                if session:
+                    write_image(out / "calib" / name / image_name(k), img)
                 world = scene_with_board(room.scene, spec, texture, T_map_camera @ T_camera_board, cfg.sim.element_size_m)
                 # The board is held still for a moment: several LiDAR frames around the image.
                 hold = cfg.sim.calib_hold_frames
                 starts = stamp + (np.arange(hold, dtype=np.int64) - hold // 2) * period_ns
-                sims = simulate_frames(world, meta, _static(T_map_lidar, starts[0] - period_ns, starts[-1] + 2 * period_ns),
-                                       starts, cfg.lidar, seed + 5 + frame_id, first_frame_id=frame_id * hold, static=True)
+                sims = list(simulate_frames(world, meta, _static(T_map_lidar, starts[0] - period_ns, starts[-1] + 2 * period_ns),
+                                            starts, cfg.lidar, seed + 5 + frame_id, first_frame_id=frame_id * hold,
+                                            static=True))
+                if views is not None:
+                    write_view(views / name, f"{name}_{k:06d}", img, sims[hold // 2].frame, meta)
                 record = {"index": k, "device_stamp_ns": stamp, "host_stamp_ns": stamp + int(cfg.camera.host_latency_ms * 1e6),
                           "exposure_us": cfg.camera.exposure_us, "gain_db": cfg.camera.gain_db,
                           "lidar_frame_id": (frame_id * hold + hold // 2) % 65536}
@@ -294,6 +336,11 @@ def _calibration_captures(out: Path, world: SimWorld, cfg: Config, seed: int, sm
                 truths.append(truth)
                 prog.update()
             first_id += len(poses)
+            counts[name] = (str(spec), len(poses))
+            if views is not None:
+                write_truth(views / name, cam, T_camera_lidar, spec, meta)
+            if not session:
+                continue
             write_frames_csv(out / "calib" / name / "frames.csv", records, ("lidar_frame_id",))
             with atomic_path(out / "gt" / f"calib_{name}.npz") as tmp, open(tmp, "wb") as fh:
                 np.savez_compressed(
@@ -307,6 +354,22 @@ def _calibration_captures(out: Path, world: SimWorld, cfg: Config, seed: int, sm
                     outer_lidar=np.stack([v.outer_lidar for v in truths]),
                     T_map_lidar=T_map_lidar,
                 )
-            counts[name] = (str(spec), len(poses))
-    write_frames(out / "calib" / "lidar.pcap", out / "calib" / "lidar.json", frames, meta)
+    if session:
+        write_frames(out / "calib" / "lidar.pcap", out / "calib" / "lidar.json", frames, meta)
     return counts
+
+
+def simulate_views(out: str | Path, cfg: Config, seed: int = 0, small: bool = False, show_progress: bool = True,
+                   lidar: str = "os0-32", camera: str = "blackfly-s",
+                   boards: tuple[str, ...] | None = None) -> SimResult:
+    """The calibration captures of `seed`'s room as views folders in `out` (`out/<board>`: images/, pcd/, gt/),
+    nothing else (no walk, no pcap): the run of a LiDAR without a pcap ("vlp16"), and the quick way to views of
+    any rig. `boards` names the boards ("charuco", "chessboard"; default both)."""
+    out = make_dir(out)
+    t_start = time.monotonic()
+    world = build_world(cfg, seed, small, lidar, camera)
+    counts = _calibration_captures(out, world, cfg, seed, small, show_progress, out, session=False, only=boards)
+    write_provenance(out, cfg, stage="sim room", parameters={"seed": int(seed), "small": bool(small),
+                                                             "lidar": lidar, "camera": camera, "views": str(out)})
+    return SimResult(out, 0, 0, {k: v[1] for k, v in counts.items()}, 0.0, world.scene.n_faces,
+                     {"total": time.monotonic() - t_start}, out, views_only=True)

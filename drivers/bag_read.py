@@ -475,7 +475,14 @@ def cloud_to_lidar_frame(msg: Any, frame_id: int) -> LidarFrame:
     median `t`, and puts the exact per-pixel stamps in extra["t_ns"] (H, W) int64.
     A cloud has no column status: valid_columns is all True.
     """
-    a = _pointcloud2_view(msg)  # fields are copied out one by one below
+    return structured_to_lidar_frame(_pointcloud2_view(msg), stamp_ns(msg), frame_id)  # fields copied out there
+
+
+def structured_to_lidar_frame(a: np.ndarray, stamp: int, frame_id: int) -> LidarFrame:
+    """A (height, width) structured array of points (fields as a PointCloud2's, e.g. read from a PCD file) as a
+    LidarFrame stamped `stamp` (int64 ns) plus any `t` field: the rules of `cloud_to_lidar_frame`."""
+    if a.ndim == 1:
+        a = a.reshape(1, -1)
     if a.size == 0:
         a = np.zeros((1, 0), a.dtype)
     h, w = a.shape
@@ -501,7 +508,6 @@ def cloud_to_lidar_frame(msg: Any, frame_id: int) -> LidarFrame:
 
     images = {"range_mm": rng, "reflectivity": u16("reflectivity"), "signal": u16("intensity", "signal"),
               "near_ir": u16("ambient", "near_ir", "noise")}
-    stamp = stamp_ns(msg)
     extra: dict[str, np.ndarray] = {}
     t = _field(a, "t")
     t64 = None

@@ -1,4 +1,5 @@
-"""Ouster sensor metadata: read both JSON layouts, write the current one, and a simulated OS0-32.
+"""Ouster sensor metadata: read both JSON layouts, write the current one, and simulated sensors (OS0-32, OS0-128,
+OS1-64 and a 16-beam LiDAR in the same form).
 
 Angles in the metadata are degrees (as Ouster writes them); the numpy properties give radians. Transforms are
 4x4 row-major with translations in millimetres, as in the sensor's JSON. Parsing uses only `json`, so the
@@ -343,15 +344,45 @@ def write_meta(path: str | Path, meta: OusterMeta) -> None:
 
 # ---- a simulated OS0-32 ------------------------------------------------------------------------------------
 
+LIDAR_MODELS = ("os0-32", "os0-128", "os1-64", "vlp16")  # what the simulator can be: limrsf sim room --lidar
+_MODEL_FILES = {"os0-32": _INTRINSICS_FILE, "os0-128": "os0-128-u1-intrinsics.json",
+                "os1-64": "os1-64-design-intrinsics.json"}
+_MODEL_NAMES = {"os0-32": "OS0-32", "os0-128": "OS0-128", "os1-64": "OS1-64"}
+_MODEL_PN = {"os0-32": "840-103574-06", "os0-128": "840-103574-06", "os1-64": "840-102145-B"}
+# A 16-beam spinning LiDAR as Velodyne's VLP-16 manual gives it: beams 2 degrees apart from -15 to +15, no
+# azimuth offsets, the beams fanning out from the rotation axis, 0.2 degree columns at 10 Hz (24 per packet).
+VLP16_ALTITUDES_DEG = tuple(float(a) for a in range(15, -16, -2))  # top beam first, as the frame's rows
+VLP16_COLUMNS, VLP16_COLUMNS_PER_PACKET = 1800, 24
+
+
+def model_intrinsics(model: str = "os0-32") -> dict[str, Any]:
+    """The beam intrinsics of an Ouster `model` shipped as package data: the real OS-0-32-U1's and OS-0-128-U1's
+    (Ouster SDK test data) and the OS-1-64's design values (Ouster SDK sources), all BSD-3."""
+    res = resources.files("limrsf.drivers").joinpath("data", _MODEL_FILES[model])
+    return json.loads(res.read_text(encoding="utf-8"))
+
+
 def os0_32_intrinsics() -> dict[str, Any]:
     """The real OS-0-32-U1's beam intrinsics shipped as package data (BSD-3 Ouster SDK test data)."""
-    res = resources.files("limrsf.drivers").joinpath("data", _INTRINSICS_FILE)
-    return json.loads(res.read_text(encoding="utf-8"))
+    return model_intrinsics("os0-32")
 
 
 def os0_32_meta(columns: int = 1024, rate_hz: int = 10, udp_profile: str = "RNG19_RFL8_SIG16_NIR16",
                 serial: str = "992100000001", init_id: int = 5292254) -> OusterMeta:
     """A simulated OS0-32 with the real unit's beam intrinsics; pixel shifts scaled from 1024 columns."""
+    return simulated_meta("os0-32", columns, rate_hz, udp_profile, serial, init_id)
+
+
+def simulated_meta(model: str = "os0-32", columns: int = 1024, rate_hz: int = 10,
+                   udp_profile: str = "RNG19_RFL8_SIG16_NIR16", serial: str = "992100000001",
+                   init_id: int = 5292254) -> OusterMeta:
+    """The metadata of a simulated sensor of `model` (LIDAR_MODELS): an Ouster's beam intrinsics from its
+    package data, pixel shifts scaled from 1024 columns; "vlp16" a 16-beam LiDAR's beam geometry in the same
+    form (its clouds are written as PCD views, not as an Ouster pcap: `columns` and `rate_hz` are its own)."""
+    if model not in LIDAR_MODELS:
+        raise PcapError(f"no simulated LiDAR {model!r} (one of {', '.join(LIDAR_MODELS)})")
+    if model == "vlp16":
+        return _vlp16_meta(serial)
     mode = f"{columns}x{rate_hz}"
     if mode not in LIDAR_MODES:
         raise PcapError(f"lidar mode {mode} is not an Ouster mode (one of {', '.join(LIDAR_MODES)})")
@@ -361,11 +392,11 @@ def os0_32_meta(columns: int = 1024, rate_hz: int = 10, udp_profile: str = "RNG1
         raise PcapError(f"init_id {init_id} does not fit the packets' 24 bits")
     if not serial.isdigit() or int(serial) >= 1 << 40:
         raise PcapError(f"serial {serial!r} must be digits fitting the packets' 40 bits")
-    src = os0_32_intrinsics()
+    src = model_intrinsics(model)
     shift = np.floor(np.asarray(src["pixel_shift_by_row"], np.float64) * columns / src["columns_per_frame"] + 0.5)
-    p = Path(_INTRINSICS_FILE)
+    p = Path(_MODEL_FILES[model])
     return OusterMeta(
-        prod_line="OS-0-32-U1",
+        prod_line=src["prod_line"],
         serial=serial,
         init_id=int(init_id),
         lidar_mode=mode,
@@ -386,9 +417,20 @@ def os0_32_meta(columns: int = 1024, rate_hz: int = 10, udp_profile: str = "RNG1
         udp_port_lidar=7502,
         udp_port_imu=7503,
         firmware="v3.1.0",
-        prod_pn="840-103574-06",
-        image_rev="limrsf simulated OS0-32",
+        prod_pn=_MODEL_PN[model],
+        image_rev=f"limrsf simulated {_MODEL_NAMES[model]}",
     )
+
+
+def _vlp16_meta(serial: str) -> OusterMeta:
+    h = len(VLP16_ALTITUDES_DEG)
+    return OusterMeta(
+        prod_line="VLP-16 (simulated)", serial=serial, init_id=0, lidar_mode=f"{VLP16_COLUMNS}x10",
+        columns=VLP16_COLUMNS, rate_hz=10, pixels_per_column=h, columns_per_packet=VLP16_COLUMNS_PER_PACKET,
+        udp_profile_lidar="LEGACY", beam_altitude_deg=VLP16_ALTITUDES_DEG, beam_azimuth_deg=(0.0,) * h,
+        pixel_shift_by_row=(0,) * h, lidar_origin_to_beam_origin_mm=0.0, beam_to_lidar_transform=None,
+        lidar_to_sensor_transform=_IDENTITY, imu_to_sensor_transform=_IDENTITY, column_window=(0, VLP16_COLUMNS - 1),
+        udp_port_lidar=2368, udp_port_imu=8308, firmware="", image_rev="limrsf simulated 16-beam LiDAR")
 
 
 def with_profile(meta: OusterMeta, udp_profile: str) -> OusterMeta:

@@ -12,7 +12,7 @@ open them all):
 
 Implementations, all opened by `open_source`: `PcapSource` (an Ouster pcap + its metadata JSON: LiDAR only),
 `SessionSource` (a session folder), `BagSource` (ROS1 .bag, ROS2 folder, .db3 or .mcap; one point cloud and
-one image topic) and `LiveSource` (an `OusterLive` + a camera of drivers.camera_source, streamed as they come).
+one image topic), `ViewsFolderSource` (a folder of board views: an image and a point cloud per pose) and `LiveSource` (an `OusterLive` + a camera of drivers.camera_source, streamed as they come).
 Recorded sources stream from disk, never all in memory: images are decoded only when asked for, the last one
 cached, and a bag's images are cheapest asked for in increasing index order.
 """
@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 class FrameSource(Protocol):
     """Any input: LiDAR frames and camera frames, as limrsf's frame types.
 
-    `kind` is "pcap", "session", "bag" or "live" (or a caller's own); `path` is what errors name: the file or
+    `kind` is "pcap", "session", "bag", "views" or "live" (or a caller's own); `path` is what errors name: the file or
     folder read, or the live sensor's host. `meta` is the Ouster metadata where the input has it (a pcap, a
     session, a live sensor), else None (a bag).
     """
@@ -232,6 +232,47 @@ class BagSource(RecordedSource):
         self._iter, self._pos, self._cache = None, -1, None
 
 
+class ViewsFolderSource(RecordedSource):
+    """A folder of board views (`drivers.views_folder`): pair k is camera frame k and LiDAR frame k, both stamped
+    k seconds (a folder carries no times). No Ouster metadata: the clouds tell their own layout."""
+
+    def __init__(self, root: str | Path) -> None:
+        from limrsf.drivers.views_folder import VIEW_SPACING_NS, find_view_files
+
+        self.kind = "views"
+        self.path = Path(root)
+        self.meta = None
+        self.ground_truth: Mapping[str, Path] = {}
+        self.files = find_view_files(self.path)
+        self.n_lidar_frames = len(self.files.pairs)
+        self.camera_mid_ns = np.arange(len(self.files.pairs), dtype=np.int64) * VIEW_SPACING_NS
+        self._cache: tuple[int, np.ndarray] | None = None
+
+    def lidar_frames(self) -> Iterator[LidarFrame]:
+        from limrsf.drivers.views_folder import read_view_clouds
+
+        return iter(read_view_clouds(self.files))  # all read first: a mixed folder fails before any work
+
+    def camera_frames(self) -> Iterator[CameraFrame]:
+        for k, t in enumerate(self.camera_mid_ns):
+            yield CameraFrame(k, self.camera_image(k), int(t), int(t), 0.0, 0.0)
+
+    def camera_image(self, index: int) -> np.ndarray:
+        from limrsf.session import read_image
+
+        if not 0 <= index < len(self.files.pairs):
+            raise InputError(f"no view {index}: the folder has {len(self.files.pairs)}", self.path)
+        if self._cache is None or self._cache[0] != index:
+            self._cache = (index, read_image(self.files.pairs[index][0]))
+        return self._cache[1]
+
+    def camera_name(self, index: int) -> str:
+        return str(self.files.pairs[index][0])
+
+    def close(self) -> None:
+        self._cache = None
+
+
 class LiveSource(FrameSource):
     """A live Ouster sensor and a camera, streamed as their frames arrive; the source owns both (`close()` closes
     them). Each stream can be read once, from one thread each (a recorder's pattern); `stop()` ends both.
@@ -282,7 +323,7 @@ def open_source(path=None, lidar_topic=None, camera_topic=None, *, meta=None, ba
     """Open any input as a FrameSource.
 
     With `path`: a session folder, a ROS bag (ROS1 .bag, ROS2 folder / .db3 / .mcap; `lidar_topic` and
-    `camera_topic` pick its topics) or an Ouster pcap
+    `camera_topic` pick its topics), a folder of board views (images with point clouds) or an Ouster pcap
     (`meta`: its metadata JSON, default beside it; `backend` its reader), as a RecordedSource.
     Without: a live pair, `lidar` an OusterLive or a sensor hostname (`live_settings`; `meta` an OusterMeta or
     metadata JSON to listen without configuring the sensor) and `camera` a CameraSource or a camera id
@@ -297,6 +338,10 @@ def open_source(path=None, lidar_topic=None, camera_topic=None, *, meta=None, ba
     p = Path(path)
     if not p.exists():
         raise InputError("no such session folder, bag or pcap", p)
+    from limrsf.drivers.views_folder import is_views_folder
+
+    if is_views_folder(p):
+        return ViewsFolderSource(p)
     kind = detect_kind(p)
     if kind == "session":
         return SessionSource(p)

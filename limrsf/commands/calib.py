@@ -41,8 +41,14 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--correspondences", type=existing("file"), metavar="pairs.csv")
     src.add_argument("--session", type=existing("path"), metavar="DIR|BAG",
                      help="a session folder with calibration captures, or a ROS bag of the board moved and held still")
-    sp.add_argument("--board", metavar="SPEC", help="the bag's board (required with a bag); with a session, only its "
-                                                    "captures of this board")
+    src.add_argument("--views", type=existing("path"), metavar="DIR|BAG",
+                     help="board views from files: NAME.png|jpg with NAME.pcd|ply|bin beside it, or images/ and pcd/ "
+                          "(or clouds/) subfolders whose stems match after common suffixes (pose1.png with "
+                          "pose1_full.pcd); or a ROS bag of the board moved and held still")
+    sp.add_argument("--board", metavar="SPEC", help="the board of a bag or a views folder (required there); with a "
+                                                    "session, only its captures of this board; keyed fields "
+                                                    "size=WxH (backing board, m) and offset=X,Y (pattern centre off "
+                                                    "the board centre, m)")
     sp.add_argument("--lidar-topic", metavar="TOPIC", help="the bag's PointCloud2 topic (default: its only one)")
     sp.add_argument("--camera-topic", metavar="TOPIC", help="the bag's image topic (default: its only one)")
     sp.add_argument("--out", required=True, type=output(), metavar="extrinsics.yaml")
@@ -71,7 +77,7 @@ def run_extrinsics(args: argparse.Namespace, cfg: Config) -> int:
 
     rep = run_extrinsics(args.camera, args.out, cfg, pairs_csv=args.correspondences, session=args.session,
                          show_progress=not args.quiet, board=args.board, lidar_topic=args.lidar_topic,
-                         camera_topic=args.camera_topic)
+                         camera_topic=args.camera_topic, views=args.views)
     print_lines(rep.summary_lines())
     write_json(args.json, rep)
     return 0
