@@ -101,7 +101,15 @@ class MeshResult:
 
 
 def _peak_memory_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # ru_maxrss is in KiB on Linux
+    """This process's peak resident memory, GB. VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so a
+    child of a big parent (the bench, a notebook) would report the parent's size as its own."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024**2  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # KiB on Linux
 
 
 def _area_share(mesh: Mesh, flags: np.ndarray) -> float:

@@ -196,3 +196,13 @@ def test_the_command_and_the_function_agree(room, room_run, tmp_path):
     assert {k: v for k, v in res.counts.items() if k != blind} == {k: v for k, v in rep["counts"].items() if k != blind}
     assert abs(res.counts[blind] - rep["counts"][blind]) <= 0.1 * rep["counts"][blind]
     assert res.normals_from == rep["normals_from"] and res.parameters == rep["parameters"]
+
+
+def test_peak_memory_is_the_commands_own(room, tmp_path):
+    # 1 GB held here while the command runs: Linux carries ru_maxrss across exec, so a child reading it reports at
+    # least this process's size. The command's own peak on the box room: measured 0.4 GB.
+    ballast = np.ones(1 << 30, np.uint8)
+    r = run("--quiet", "mesh", str(room[0]), "--out", str(tmp_path / "m"), "--json", str(tmp_path / "r.json"))
+    assert r.returncode == 0 and ballast[-1] == 1, r.stderr
+    del ballast
+    assert json.loads((tmp_path / "r.json").read_text())["peak_memory_gb"] < 0.9
