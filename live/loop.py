@@ -310,7 +310,8 @@ class LiveLoop:
         return {
             "latency_s": _quantiles(self.latencies), "latency_to": "published" if self.serve_options is not None else "meshed",
             "frames_in": self.feed.frames_in, "frames_dropped": self.feed.dropped, "frames_mapped": self.frames_mapped,
-            "frames_skipped": self.frames_skipped, "updates": len(self.updates), "peak_rss_mb": peak_rss_mb(),
+            "frames_skipped": self.frames_skipped, "frames_left_in_queue": self.feed.pending,
+            "updates": len(self.updates), "peak_rss_mb": peak_rss_mb(),
             "stop_reason": reason, "duration_s": time.monotonic() - self.started, "speed": speed,
             "queue_frames": self.live.queue_frames, "update_period_s": self.live.update_period_s,
             "frame_s": _quantiles(self.frame_s), "mesh_s": _quantiles([u.mesh_s for u in self.updates]),

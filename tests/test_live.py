@@ -226,3 +226,32 @@ def test_port_taken_is_one_line_and_the_map_is_kept(small_session, tmp_path, cap
     r = json.loads((tmp_path / "out" / "live_report.json").read_text())
     assert r["stop_reason"].startswith("stopped by an error") and r["frames_mapped"] > 0
     assert (tmp_path / "out" / "colored.ply").is_file() and (tmp_path / "out" / "poses.tum").is_file()
+
+
+def test_ctrl_c_writes_what_it_has(small_session, tmp_path):
+    """`limrsf live` as a process, SIGINT once the first mesh is served (the replay at a quarter speed still
+    running): exit 0, the map, trajectory, last mesh and report written, the stop said."""
+    import signal
+    import subprocess
+    import sys
+
+    camera, extrinsics = _gt(small_session)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "limrsf", "--quiet", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1",
+         "live", "--replay", str(small_session), "--camera-calib", str(camera), "--extrinsics", str(extrinsics),
+         "--serve", "--port", "0", "--speed", "0.25", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()  # "serving ...": the first version is out
+        assert first.startswith("serving"), first + proc.stderr.read()
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    r = json.loads((out / "live_report.json").read_text())
+    assert r["stop_reason"] == "interrupted (Ctrl-C)" and r["updates"] >= 1
+    assert r["frames_in"] < len(_frame_stamps(small_session))  # stopped before the replay's end
+    assert (out / "colored.ply").is_file() and (out / "poses.tum").is_file() and (out / "mesh" / "mesh_full.ply").is_file()
+    assert "interrupted" in rest
