@@ -27,7 +27,7 @@ import numpy as np
 from limrsf.config import Config
 from limrsf.errors import EvalError, LimrsfError, require_dir, require_file
 from limrsf.eval.blindspot_metrics import BlindSpotMetrics, ProxySets, evaluate_blindspots
-from limrsf.eval.blindspot_truth import BlindSpotScore, read_blindspot_truth, score_blind_vertices
+from limrsf.eval.blindspot_truth import BlindSpotScore, read_blindspot_truth, score_blind_vertices, score_flag_sets
 from limrsf.eval.neighbours import backend
 from limrsf.mesh.types import Mesh
 from limrsf.ply import read_ply
@@ -197,7 +197,7 @@ def truth_table(points: np.ndarray, mesh: Mesh, sets: ProxySets, truth_dir: str 
     truth = read_blindspot_truth(truth_dir)
     blind = mesh.properties["blind"]
     det = score_blind_vertices(mesh.vertices, blind, truth)
-    g, m = (score_blind_vertices(points, flags, truth) for flags in (sets.low, sets.mapped))
+    g, m = score_flag_sets(points, [sets.low, sets.mapped], truth)
     return [TruthRow("detector", "detector: blind mesh vertices", int(blind.sum()), det),
             TruthRow("low_density", "G: sparse cloud points (rho < T, Eq. 12)", int(sets.low.sum()), g),
             TruthRow("mapped", "M: points near blind vertices (Eq. 13)", int(sets.mapped.sum()), m)]

@@ -93,9 +93,14 @@ def ssim_support(mask: np.ndarray) -> np.ndarray:
                      borderValue=0).astype(bool)
 
 
-def similarity(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> tuple[Similarity, np.ndarray]:
-    """Eq. 16-18 of two 2-D images in [0, 1] of one size, over `mask` (H, W) bool when given; and the SSIM map."""
-    mean_ssim, smap = ssim_map(a, b)
+def similarity(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None,
+               smap: np.ndarray | None = None) -> tuple[Similarity, np.ndarray]:
+    """Eq. 16-18 of two 2-D images in [0, 1] of one size, over `mask` (H, W) bool when given; and the SSIM map
+    (pass `smap`, the pair's SSIM map, to score several masks of one pair)."""
+    if smap is None:
+        mean_ssim, smap = ssim_map(a, b)
+    elif mask is None:
+        raise ValueError("a precomputed SSIM map needs a mask")
     diff2 = (a - b) ** 2
     if mask is None:
         mse = float(diff2.mean())

@@ -22,7 +22,7 @@ import numpy as np
 from limrsf.config import Config
 from limrsf.errors import EvalError
 from limrsf.eval.blindspot_metrics import BlindSpotMetrics, evaluate_blindspots, point_density
-from limrsf.eval.blindspot_truth import BlindSpotScore, BlindSpotTruth, score_blind_vertices
+from limrsf.eval.blindspot_truth import BlindSpotScore, BlindSpotTruth, score_flag_sets
 from limrsf.mesh.types import Mesh
 
 PERCENTILES = (30.0, 40.0, 50.0, 60.0, 70.0, 80.0)
@@ -60,23 +60,29 @@ def sweep_blindspots(points: np.ndarray, mesh: Mesh, cfg: Config | None = None, 
     def proxy(b: np.ndarray, p: float, rm: float):
         return evaluate_blindspots(points, mesh.vertices, b, e.density_radius_m, p, rm, density=rho)
 
-    def score(pts: np.ndarray, flags: np.ndarray) -> BlindSpotScore | None:
-        return None if truth is None else score_blind_vertices(pts, flags, truth)
-
-    out = []
+    # (parameter, value, proxy metrics, the set scored against the truth, on the cloud or the mesh's vertices)
+    rows: list[tuple[str, float, BlindSpotMetrics, np.ndarray, bool]] = []
     for p in percentiles:
         m, sets = proxy(blind, p, e.mapping_radius_m)
-        out.append(SweepPoint("percentile", float(p), m, score(points, sets.low)))
+        rows.append(("percentile", float(p), m, sets.low, True))
     for rm in mapping_radii:
         m, sets = proxy(blind, e.percentile, rm)
-        out.append(SweepPoint("mapping_radius", float(rm), m, score(points, sets.mapped)))
+        rows.append(("mapping_radius", float(rm), m, sets.mapped, True))
     if density_thresholds and "density" in mesh.properties:
         from limrsf.mesh.blindspots import density_rule
 
         for t in density_thresholds:
             b = density_rule(mesh.properties["density"], t, mc.density_reading)
             m, _ = proxy(b, e.percentile, e.mapping_radius_m)
-            out.append(SweepPoint("density_threshold", float(t), m, score(mesh.vertices, b)))
+            rows.append(("density_threshold", float(t), m, b, False))
+    scores: list = [None] * len(rows)
+    if truth is not None:  # the point-to-element pairs found once per point set, for all its flag sets
+        for on_cloud, pts in ((True, points), (False, mesh.vertices)):
+            idx = [i for i, r in enumerate(rows) if r[4] == on_cloud]
+            if idx:
+                for i, sc in zip(idx, score_flag_sets(pts, [rows[i][3] for i in idx], truth)):
+                    scores[i] = sc
+    out = [SweepPoint(name, value, m, sc) for (name, value, m, _, _), sc in zip(rows, scores)]
     return out
 
 

@@ -101,13 +101,12 @@ def test_parser_is_buildable_without_side_effects():
 # ---- the parser's structure: stages, configuration options, logging, several paths ------------------------------
 
 
-@pytest.mark.parametrize("cmd", [["audit"], ["eval", "report"]], ids=" ".join)
+@pytest.mark.parametrize("cmd", [["audit"]], ids=" ".join)
 def test_contract_commands_of_stages_not_built_yet(cmd, tmp_path, capsys):
     """They parse their contract options, then say the stage is not built: one line, exit 2."""
     cam = tmp_path / "camera.yaml"
     cam.write_text("x")
-    args = {"audit": [str(tmp_path), "--out", str(tmp_path / "audit"), "--workers", "2"],
-            "report": [str(tmp_path), "--out", str(tmp_path / "report.html")]}
+    args = {"audit": [str(tmp_path), "--out", str(tmp_path / "audit"), "--workers", "2"]}
     capsys.readouterr()
     assert main([*cmd, *args[cmd[-1]]]) == 2
     err = capsys.readouterr().err

@@ -1,10 +1,10 @@
-"""`limrsf eval blindspots|images|render|report`: accuracy audits (report not built yet)."""
+"""`limrsf eval blindspots|images|render|report`: accuracy audits."""
 
 from __future__ import annotations
 
 import argparse
 
-from limrsf.commands import command, config_option, existing, group, not_built, output, print_lines
+from limrsf.commands import command, config_option, existing, group, output, print_lines
 from limrsf.config import Config
 
 
@@ -41,9 +41,11 @@ def add_to(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--alpha", type=float, default=1.0, help="opacity of the mesh over black (default: 1)")
     sp.add_argument("--blind-alpha", type=float, default=1.0, help="opacity of highlighted blind spots (default: 1)")
 
-    sp = command(audits, "report", "An HTML accuracy report of an output folder.", not_built("eval report", "eval"))
+    sp = command(audits, "report", "An HTML accuracy report of an output folder.", run_report)
     sp.add_argument("dir", type=existing("dir"), metavar="DIR")
     sp.add_argument("--out", required=True, type=output(), metavar="report.html")
+    sp.add_argument("--views", type=int, default=3, metavar="N",
+                    help="camera frames rendered for the image-similarity table (default: 3)")
 
 
 def run_blindspots(args: argparse.Namespace, cfg: Config) -> int:
@@ -63,3 +65,9 @@ def run_render(args: argparse.Namespace, cfg: Config) -> int:
 
     return print_lines(run(args.mesh, args.camera, args.pose, args.out, args.highlight, args.alpha, args.blind_alpha,
                            args.mask_out, cfg).summary_lines())
+
+
+def run_report(args: argparse.Namespace, cfg: Config) -> int:
+    from limrsf.eval.report import run_report as run
+
+    return print_lines(run(args.dir, args.out, cfg, views=args.views).summary_lines())
