@@ -313,3 +313,30 @@ def test_boards_tilted_alike_leave_a_weak_direction_and_say_so():
     assert out[2.0][0] >= 4 * out[40.0][0]
     assert abs(out[2.0][2][1]) > 0.7  # boards facing a camera at about their height: the vertical is weakest
 
+
+# Measured on held-out seeds (bench/bench_rigs.py, 12 poses, one frame each); the limits are the worst seen plus
+# margin for the spread over seeds (the 16-beam LiDAR puts 5-10 rings on the board; the fisheye sees the board
+# at a third of the pinhole's pixels per metre).
+SPARSE_LIMITS = {("vlp16", "blackfly-s"): (0.08, 0.004), ("os0-32", "fisheye190"): (0.05, 0.002)}
+
+
+@pytest.mark.parametrize("lidar, camera, seed", [("vlp16", "blackfly-s", 107), ("os0-32", "fisheye190", 108)])
+def test_sixteen_beam_pcd_views_and_the_fisheye(tmp_path: Path, lidar: str, camera: str, seed: int):
+    """The 16-beam LiDAR's unorganised PCD views (ring field, binary_compressed) and the 190-degree equidistant
+    fisheye, through the whole path (detection on the distorted image, PnP and the joint solve through the
+    fisheye model, the overlay): within the limits measured for them."""
+    from limrsf.camera import read_camera_yaml
+
+    folder = simulated_views(tmp_path / "v", seed, 12, lidar=lidar, camera=camera)
+    cloud = read_pcd(sorted((folder / "pcd").glob("*.pcd"))[0])
+    if lidar == "vlp16":
+        assert not cloud.organised and "ring" in cloud.fields and cloud.encoding == "binary_compressed"
+        assert int(cloud.points["ring"].max()) == 15
+    else:
+        assert read_camera_yaml(folder / "gt" / "camera.yaml").distortion_model == "equidistant"
+    rot, trans, rep = _calibrate(folder, tmp_path)
+    print(f"{lidar} {camera}: rotation {rot:.4f} deg, translation {1000 * trans:.2f} mm, views "
+          f"{rep['n_views_used']}/12, rejected {rep['rejected_why']}")
+    rot_max, trans_max = SPARSE_LIMITS[(lidar, camera)]
+    assert rot <= rot_max and trans <= trans_max
+    assert rep["n_views_used"] >= 9 and Path(rep["overlay"]).is_file()
