@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import resource
 import shutil
 import sys
 import tempfile
@@ -105,7 +104,10 @@ def _quantiles(values: list[float]) -> dict[str, float]:
 
 
 def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+    """This process's peak resident memory, MB (the mesh stage's reading: VmHWM, which exec does not carry over)."""
+    from limrsf.mesh.pipeline import _peak_memory_gb
+
+    return 1024.0 * _peak_memory_gb()
 
 
 class LiveLoop:
