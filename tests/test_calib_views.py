@@ -314,10 +314,11 @@ def test_boards_tilted_alike_leave_a_weak_direction_and_say_so():
     assert abs(out[2.0][2][1]) > 0.7  # boards facing a camera at about their height: the vertical is weakest
 
 
-# Measured on held-out seeds (bench/bench_rigs.py, 12 poses, one frame each); the limits are the worst seen plus
-# margin for the spread over seeds (the 16-beam LiDAR puts 5-10 rings on the board; the fisheye sees the board
-# at a third of the pinhole's pixels per metre).
-SPARSE_LIMITS = {("vlp16", "blackfly-s"): (0.08, 0.004), ("os0-32", "fisheye190"): (0.05, 0.002)}
+# Measured on held-out seeds, 12 poses, one frame each (bench/bench_rigs.py seeds 120-122, and seeds 102, 107, 108):
+# the 16-beam LiDAR 0.016-0.032 deg and 0.5-1.2 mm (reported 1-sigma ~0.02 deg, 0.6 mm; 5-10 rings on the board),
+# the fisheye 0.012-0.047 deg and 0.2-0.8 mm (2-5 of 12 boards not detected near the rim). The limits: about the
+# worst seen plus the reported 1-sigma, so that a real regression (a factor of two) fails.
+SPARSE_LIMITS = {("vlp16", "blackfly-s"): (0.06, 0.0025), ("os0-32", "fisheye190"): (0.08, 0.002)}
 
 
 @pytest.mark.parametrize("lidar, camera, seed", [("vlp16", "blackfly-s", 107), ("os0-32", "fisheye190", 108)])
@@ -339,4 +340,4 @@ def test_sixteen_beam_pcd_views_and_the_fisheye(tmp_path: Path, lidar: str, came
           f"{rep['n_views_used']}/12, rejected {rep['rejected_why']}")
     rot_max, trans_max = SPARSE_LIMITS[(lidar, camera)]
     assert rot <= rot_max and trans <= trans_max
-    assert rep["n_views_used"] >= 9 and Path(rep["overlay"]).is_file()
+    assert rep["n_views_used"] >= 7 and Path(rep["overlay"]).is_file()
