@@ -315,8 +315,8 @@ def test_boards_tilted_alike_leave_a_weak_direction_and_say_so():
 
 
 # Measured on held-out seeds, 12 poses, one frame each (bench/bench_rigs.py seeds 120-122, and seeds 102, 107, 108):
-# the 16-beam LiDAR 0.016-0.032 deg and 0.5-1.2 mm (reported 1-sigma ~0.02 deg, 0.6 mm; 5-10 rings on the board),
-# the fisheye 0.012-0.047 deg and 0.2-0.8 mm (2-5 of 12 boards not detected near the rim). The limits: about the
+# the 16-beam LiDAR 0.016-0.032 deg and 0.5-1.2 mm (reported 1-sigma ~0.02 deg, 0.6 mm; 12-16 rings on the board),
+# the fisheye 0.012-0.047 deg and 0.2-0.8 mm (2-5 of 12 views lost, most not detected near the rim). The limits: about the
 # worst seen plus the reported 1-sigma, so that a real regression (a factor of two) fails.
 SPARSE_LIMITS = {("vlp16", "blackfly-s"): (0.06, 0.0025), ("os0-32", "fisheye190"): (0.08, 0.002)}
 
