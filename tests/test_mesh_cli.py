@@ -161,11 +161,9 @@ def test_grey_cloud_with_some_nan_points_meshes_with_warnings(tmp_path):
         "limrsf: warning: dropped 3 of 5000 points with NaN or infinite coordinates",
         "limrsf: warning: the cloud has no colours (red, green, blue): the mesh is grey",
         "limrsf: warning: blind-spot rule views: the cloud has no view_count",
-        "limrsf: warning: no free space inside the cloud's bounding box to orient normals towards (not a room "
-        "scanned from inside?): give the trajectory (--trajectory)",
-    ][: len(r.stderr.splitlines())] or r.stderr
+    ]
     full = read_mesh_ply(tmp_path / "m" / "mesh_full.ply")
-    assert np.all(full.colors[full.properties["blind"] == 0] == 128)
+    assert full.n_vertices > 1000 and np.all(full.colors == 128)  # the highlight is only in mesh_highlighted.ply
 
 
 def test_millimetre_cloud_is_warned_about_before_it_fails(tmp_path):
