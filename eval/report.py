@@ -30,6 +30,7 @@ from limrsf.errors import EvalError
 MAX_VIEWS = 3
 SECTIONS = 5  # Table 4.4.2 has five sections (three walls, two objects)
 MIN_SECTION_PIXELS = 2000
+VIEW_WIDTH = 720  # pixels across of the embedded views (half the Blackfly S): the page stays a few MB
 
 
 @dataclass
@@ -45,9 +46,13 @@ class ReportResult:
                 f"{self.metrics_json}: its numbers"]
 
 
-def _png(img: np.ndarray) -> str:
+def _png(img: np.ndarray, max_width: int = 0) -> str:
+    """A PNG data URI of an image, shrunk to `max_width` pixels across when wider (keeps the page small)."""
     import cv2
 
+    if max_width and img.shape[1] > max_width:
+        h = int(round(img.shape[0] * max_width / img.shape[1]))
+        img = cv2.resize(img, (max_width, h), interpolation=cv2.INTER_AREA)
     ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img)
     return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
 
@@ -293,9 +298,10 @@ def _views(session: Path, simplified: Path | None, mesh, views: int, metrics: di
                "<p>Sections: the scene objects the truth scene shows most of in each view. Grey images on [0, 1], "
                "pixels without mesh masked.</p>" + _table(head, rows))
     for k, photo, render, smap, hl, s in figs:
-        out.append(f"<h3>frame {int(k)}: SSIM {s:.4f}</h3>" + _img(_png(photo), 300, "photo")
-                   + _img(_png(render), 300, "mesh rendered at its pose") + _img(_png(smap), 300, "SSIM map")
-                   + _img(_png(hl), 300, "blind spots highlighted over the photo"))
+        out.append(f"<h3>frame {int(k)}: SSIM {s:.4f}</h3>" + _img(_png(photo, VIEW_WIDTH), 300, "photo")
+                   + _img(_png(render, VIEW_WIDTH), 300, "mesh rendered at its pose")
+                   + _img(_png(smap, VIEW_WIDTH), 300, "SSIM map")
+                   + _img(_png(hl, VIEW_WIDTH), 300, "blind spots highlighted over the photo"))
     return "\n".join(out)
 
 
