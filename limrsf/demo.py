@@ -72,7 +72,7 @@ def run_demo(out: Path, cfg: Config, size: str = "demo", seed: int = 0, show_pro
     from limrsf.session import open_session
 
     out = make_dir(out)
-    steps = 6
+    steps = 7
     summary = DemoSummary()
 
     def step(k: int, text: str) -> None:
@@ -126,6 +126,12 @@ def run_demo(out: Path, cfg: Config, size: str = "demo", seed: int = 0, show_pro
     t = time.monotonic()
     step(6, "serve: the headset mesh on loopback for a moment, received by a fake Unity client (ROS-TCP-Connector)")
     summary["serve"] = f"{serve_demo_mesh(out / 'mesh' / 'mesh_simplified.ply', cfg)} ({time.monotonic() - t:.1f} s)"
+    t = time.monotonic()
+    step(7, f"eval: the audit report (Eq. 11-15, truth, renders at camera poses, Eq. 16-18) -> {out / 'report.html'}")
+    from limrsf.eval.report import run_report
+
+    rep = run_report(out, out / "report.html", cfg)
+    summary["eval"] = f"{'; '.join(rep.summary_lines())} ({time.monotonic() - t:.1f} s)"
     summary["outputs"] = str(out)
     write_provenance(out, cfg, stage="demo", parameters={"room": size, "seed": int(seed)})
     return summary

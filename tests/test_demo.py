@@ -23,7 +23,7 @@ MESH_F1_MIN = 0.65
 
 def test_quick_demo_calibrates_colourises_and_meshes(tmp_path: Path):
     summary = run_demo(tmp_path, Config(), size="quick", seed=103, show_progress=False)
-    assert list(summary) == ["sim", "drivers", "calib", "fusion", "mesh", "serve", "outputs"]
+    assert list(summary) == ["sim", "drivers", "calib", "fusion", "mesh", "serve", "eval", "outputs"]
     gt = tmp_path / "session" / "gt"
     K, K_true = read_camera_yaml(tmp_path / "camera.yaml").K, read_camera_yaml(gt / "camera.yaml").K
     # Six ChArUco images are few for intrinsics: the principal point is known to 1-2 px (the report's sigma).
@@ -48,6 +48,10 @@ def test_quick_demo_calibrates_colourises_and_meshes(tmp_path: Path):
     # The serve step: the simplified mesh as the fake Unity client decoded it, equal to the file.
     n = int(re.search(r"([\d,]+) vertices,", summary["serve"])[1].replace(",", ""))
     assert n == len(read_ply(tmp_path / "mesh" / "mesh_simplified.ply")[0]["x"]) > 1000, summary["serve"]
+    # The eval step: the self-contained audit report and its numbers (tests/test_eval_report.py checks what is in it).
+    assert (tmp_path / "report.html").stat().st_size > 100_000, summary["eval"]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert {"blindspots", "truth", "sweeps"} <= set(metrics), summary["eval"]
     assert "equal to the file" in summary["serve"] and "ROS-TCP-Endpoint v0.7.0 (ros1" in summary["serve"]
 
 
