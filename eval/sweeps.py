@@ -7,13 +7,14 @@
   vertices are that rule alone, scored against the proxy and against the truth. Over the thresholds this is the
   detector's precision-recall curve.
 
-Eq. 11's densities are computed once and reused by every point of the sweeps. Not swept here: the Poisson depth
-(each value is a new mesh: run `limrsf mesh --set mesh.poisson_depth=D` and score each), and the choice of the
-best setting on some seeds and its report on others (needs several sessions).
+Eq. 11's densities are computed once and reused by every point of the sweeps. The Poisson depth (each value a new
+mesh) is swept by limrsf.eval.depth_sweep. A setting is chosen on some seeds and reported on others with
+`mean_scores` / `choose_setting` (bench/bench_eval_sweeps.py: tuning seeds 0-2, held-out 100-102).
 """
 
 from __future__ import annotations
 
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +36,7 @@ class SweepPoint:
     """One setting: the parameter moved, its value, the proxy metrics (Eq. 11-15) and, with a truth, the score
     of the set that parameter moves (see the module docstring)."""
 
-    parameter: str  # "percentile", "mapping_radius" or "density_threshold"
+    parameter: str  # "percentile", "mapping_radius", "density_threshold" (or "poisson_depth", depth_sweep)
     value: float
     proxy: BlindSpotMetrics
     truth: BlindSpotScore | None
@@ -47,14 +48,15 @@ class SweepPoint:
 
 def sweep_blindspots(points: np.ndarray, mesh: Mesh, cfg: Config | None = None, truth: BlindSpotTruth | None = None,
                      percentiles=PERCENTILES, mapping_radii=MAPPING_RADII_M,
-                     density_thresholds=DENSITY_THRESHOLDS) -> list[SweepPoint]:
+                     density_thresholds=DENSITY_THRESHOLDS, density: np.ndarray | None = None) -> list[SweepPoint]:
     """The three sweeps of the module docstring for a cloud (N, 3) and a mesh with `blind` (and `density` for the
-    threshold sweep), map frame, metres; `truth` scores each point against a synthetic session too."""
+    threshold sweep), map frame, metres; `truth` scores each point against a synthetic session too. `density`:
+    Eq. 11 of the cloud at `eval.density_radius_m`, when already computed."""
     cfg = cfg or Config()
     e, mc = cfg.eval, cfg.mesh
     if "blind" not in mesh.properties:
         raise EvalError("the mesh has no 'blind' vertex property to sweep from")
-    rho = point_density(points, e.density_radius_m)
+    rho = point_density(points, e.density_radius_m) if density is None else np.asarray(density)
     blind = np.asarray(mesh.properties["blind"], bool)
 
     def proxy(b: np.ndarray, p: float, rm: float):
@@ -93,3 +95,31 @@ def best(points: list[SweepPoint], parameter: str, against: str = "truth") -> Sw
         raise EvalError(f"no sweep of {parameter} scored against the {against}")
     f1 = [s.proxy.f1 if against == "proxy" else s.truth.f1 for s in pts]
     return pts[int(np.argmax(f1))]
+
+
+def mean_scores(per_seed: Sequence[Mapping[Hashable, SweepPoint]], against: str = "truth"
+                ) -> dict[Hashable, tuple[float, float, float]]:
+    """Per setting (a key present in every seed's mapping), the mean (precision, recall, F1) over the seeds
+    against "truth" or "proxy"; settings in the first seed's order."""
+    if against not in ("truth", "proxy"):
+        raise EvalError(f"against must be 'truth' or 'proxy', not {against!r}")
+    keys = [k for k in per_seed[0] if all(k in s for s in per_seed)] if per_seed else []
+    out = {}
+    for k in keys:
+        pts = [s[k] for s in per_seed]
+        if against == "truth" and any(p.truth is None for p in pts):
+            raise EvalError(f"setting {k} has no truth score on every seed")
+        sc = [p.proxy if against == "proxy" else p.truth for p in pts]
+        out[k] = (float(np.mean([x.precision for x in sc])), float(np.mean([x.recall for x in sc])),
+                  float(np.mean([x.f1 for x in sc])))
+    return out
+
+
+def choose_setting(per_seed: Sequence[Mapping[Hashable, SweepPoint]], against: str = "truth") -> Hashable:
+    """The setting with the highest mean F1 over the seeds (first of ties): chosen on tuning seeds, it is then
+    reported on held-out ones."""
+    means = mean_scores(per_seed, against)
+    if not means:
+        raise EvalError("no setting was scored on every seed")
+    keys = list(means)
+    return keys[int(np.argmax([means[k][2] for k in keys]))]
