@@ -15,7 +15,8 @@ bench_mesh.py's `lab_cloud`), tuning seeds 0-2:
 
     .venv/bin/python bench/bench_eval_sweeps.py [--depths 7,8,9,10] [--tuning 0,1,2] [--held-out 100,101,102]
 
-Sessions and clouds are kept in out/bench/ (made the first time, about 30 s each). Prints markdown tables.
+Sessions and clouds are kept in out/bench/ (made the first time, about 30 s each). About 11 minutes on the shared
+2-core machine at a load average of 6-8 (Poisson depth 10 ~25 s a mesh). Prints markdown tables.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ from common import load_line, machine_line
 
 VOXEL_M = 0.03
 THRESHOLDS = (0.1, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 1.0, 1.05)
-PERCENTILES = (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0)
-MAPPING_RADII_M = (0.1, 0.25, 0.5, 0.75, 1.0)
+PERCENTILES = (5.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0)
+MAPPING_RADII_M = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5)
 
 
 def run_seed(seed: int, depths, thresholds, percentiles, radii, pr_depth: int):
