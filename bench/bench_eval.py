@@ -7,12 +7,15 @@
   ours).
 - Rendering a 1440 x 1080 view (the simulated Blackfly S) of a 150,000-vertex mesh (`limrsf.eval.render`):
   target < 2 s; the first view includes the camera's pixel rays, the later ones reuse them.
+- The audit report of the demo (`limrsf eval report` on what `limrsf demo` writes, the default 6 x 5 m room):
+  target < 30 s; the demo is run first into out/bench/demo when its outputs are missing (not timed).
 
 The data: a 12 x 10 x 3 m lab (floor, ceiling, walls, six boxes) sampled at the same density everywhere but in 40
 sparse patches (15 % of the points kept), about 13,000 points per m^2 (a paper-like unvoxelised scan: its room's
 2.2 M points), 5 mm noise; the mesh is a grid on the same surfaces, vertices in the patches blind.
 
     .venv/bin/python bench/bench_eval.py [--points 5000000] [--vertices 150000] [--subset 100000] [--views 3]
+        [--skip-report]
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import time
 
 import numpy as np
 
-from common import load_line, machine_line  # bench/ is on sys.path when run as a script
+from common import CACHE, load_line, machine_line  # bench/ is on sys.path when run as a script
 
 ROOM = (12.0, 10.0, 3.0)
 BOXES = [((2, 2, 0), (1.2, 0.8, 0.9)), ((8, 3, 0), (0.6, 0.6, 1.8)), ((5, 7, 0), (2.0, 1.0, 0.75)),
@@ -130,6 +133,7 @@ def main() -> None:
     ap.add_argument("--vertices", type=int, default=150_000)
     ap.add_argument("--subset", type=int, default=100_000)
     ap.add_argument("--views", type=int, default=3)
+    ap.add_argument("--skip-report", action="store_true", help="do not time the demo's audit report")
     args = ap.parse_args()
     print(machine_line())
     from limrsf.config import Config
@@ -210,8 +214,31 @@ def main() -> None:
         later, later_cpu = float(np.median(times[1:])), float(np.median(cpu[1:]))
         print(f"| the same camera, later views (median of {len(times) - 1}) | {later:.2f} | {later_cpu:.2f} | 2 | "
               f"{later / 2:.2f} |")
+    if not args.skip_report:
+        report_row()
     print()
     print(load_line())
+
+
+def report_row() -> None:
+    """Time `limrsf eval report` on the demo's output folder (the demo run first if its outputs are missing)."""
+    from limrsf.config import Config
+    from limrsf.demo import run_demo
+    from limrsf.eval.report import run_report
+
+    out = CACHE / "demo"
+    if not ((out / "colored.ply").is_file() and (out / "mesh" / "mesh_full.ply").is_file()):
+        t = time.monotonic()
+        run_demo(out, Config(), show_progress=False)
+        print(f"demo written to {out} in {time.monotonic() - t:.0f} s", file=sys.stderr, flush=True)
+    t, c = time.perf_counter(), time.process_time()
+    rep = run_report(out, out / "report.html", Config())
+    sec, cpu = time.perf_counter() - t, time.process_time() - c
+    print()
+    print("| audit report | seconds | CPU seconds (all threads) | target | ratio to target |")
+    print("|---|---:|---:|---:|---:|")
+    print(f"| `limrsf eval report` of the demo ({', '.join(rep.sections)}; {len(rep.sections)} sections) | {sec:.2f} | "
+          f"{cpu:.2f} | 30 | {sec / 30:.2f} |")
 
 
 if __name__ == "__main__":
