@@ -19,8 +19,9 @@ DEB_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libglib2.0-0 \
 demo: setup
 	$(PY) -m limrsf demo
 
+# One worker per core, a test file per worker (module fixtures are made once).
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile
 
 setup: system-deps $(STAMP)
 

@@ -4,8 +4,8 @@
 - `limrsf sim room` (default 12 x 10 m lab, 90 s walk): target < 120 s
 - `limrsf demo` (the default 6 x 5 m room, 30 s walk): target about 120 s once set up, even on a busy machine;
   run twice into the same folder, the second run reuses the simulated session; `--quick` and `--room paper` too
-- the test suite (`pytest -q`, as `make test` runs it once .venv exists): target < 600 s; the counts of passed and
-  skipped tests are read from pytest's summary line
+- the test suite (`pytest -q -n auto --dist loadfile`, as `make test` runs it once .venv exists: a worker per
+  core): target < 600 s; the counts of passed and skipped tests are read from pytest's summary line
 
     .venv/bin/python bench/bench_foundation.py [--repeat 3] [--skip-default] [--skip-tests] [--skip-demo]
         [--skip-paper-demo]
@@ -16,6 +16,7 @@ Prints a markdown table (paste it into docs/benchmarks.md).
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import subprocess
 import sys
@@ -53,6 +54,12 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        # the suite first: it is the run that says whether everything else can be trusted
+        if not args.skip_tests:
+            sec, out = run([py, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "auto", "--dist", "loadfile"], REPO)
+            summary = next((ln for ln in reversed(out.splitlines()) if " passed" in ln), "?")
+            counts = ", ".join(re.findall(r"\d+ (?:passed|skipped|failed|xfailed|errors?)", summary))
+            rows.append((f"test suite (`pytest -q -n auto`, {os.cpu_count()} workers: {counts})", sec, 600.0, "1 run"))
         small = [timed([py, "-m", "limrsf", "--quiet", "sim", "room", "--small", "--out", str(tmp / f"s{k}")], tmp)
                  for k in range(args.repeat)]
         rows.append(("`limrsf sim room --small`", sorted(small)[len(small) // 2], 10.0, f"median of {args.repeat}"))
@@ -69,11 +76,6 @@ def main() -> None:
             if not args.skip_paper_demo:
                 rows.append(("`limrsf demo --room paper` (12 x 10 m lab, 90 s walk)",
                              timed(demo + ["--room", "paper", "--out", str(tmp / "dp")], tmp), 300.0, "1 run"))
-        if not args.skip_tests:
-            sec, out = run([py, "-m", "pytest", "-q", "-p", "no:cacheprovider"], REPO)
-            summary = next((ln for ln in reversed(out.splitlines()) if " passed" in ln), "?")
-            counts = ", ".join(re.findall(r"\d+ (?:passed|skipped|failed|xfailed|errors?)", summary))
-            rows.append((f"test suite (`pytest -q`: {counts})", sec, 600.0, "1 run"))
     print("| what | seconds | target s | time / target |")
     print("|---|---:|---:|---:|")
     for name, sec, target, note in rows:
