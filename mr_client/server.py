@@ -147,8 +147,17 @@ class MeshServer:
 
     def _remember(self, client: _Client) -> None:
         subs = {t: n for t, n in client.subs.items() if t in self.topics}
-        if subs and self.cfg.resubscribe_window_s > 0:
-            self._remembered[client.host] = (subs, time.monotonic() + self.cfg.resubscribe_window_s)
+        if not subs or self.cfg.resubscribe_window_s <= 0:
+            return
+        # A connector that reconnects at once can be accepted before its old connection's end is seen: the newer
+        # connection from that host still waiting for a recall gets the subscriptions now.
+        now = time.monotonic()
+        for c in self._clients:
+            if (c.host == client.host and c.awaiting_recall and not c.subs and c.connected_at >= client.connected_at
+                    and now - c.connected_at < self.cfg.resubscribe_window_s):
+                c.restore(subs)
+                return
+        self._remembered[client.host] = (subs, time.monotonic() + self.cfg.resubscribe_window_s)
 
     def _recall(self, host: str) -> dict[str, str]:
         subs, until = self._remembered.pop(host, ({}, 0.0))
@@ -190,6 +199,8 @@ class _Client:
         self.sent: dict[str, int] = {}  # topic -> version queued, so a repeated __subscribe sends nothing twice
         self._pending_service: tuple[str, Any] | None = None
         self._abort_reason: str | None = None
+        self.connected_at = time.monotonic()
+        self.awaiting_recall = False  # connected with nothing to recall yet: an older connection may still be ending
 
     def send(self, frame: bytes) -> None:
         self.outbox.put(frame, len(frame))
@@ -224,14 +235,21 @@ class _Client:
             self.server.stats.frames_queued += 1
             self.server.stats.replaced += self.outbox.replaced - before
 
+    def restore(self, subs: dict[str, str]) -> None:
+        """Take the subscriptions of this host's previous connection and send it the latest mesh on them."""
+        self.awaiting_recall = False
+        log.info("%s: restored subscriptions %s", self.name, ", ".join(subs))
+        self.subs.update(subs)
+        self.offer_latest()
+
     async def run(self) -> str:
         """Serve until the connection ends; why it ended."""
         self.send(P.handshake_frame(self.server.protocol))  # first, before reading anything (tcp_sender.py)
         recalled = self.server._recall(self.host)
         if recalled:
-            log.info("%s: restored subscriptions %s", self.name, ", ".join(recalled))
-            self.subs.update(recalled)
-            self.offer_latest()
+            self.restore(recalled)
+        else:
+            self.awaiting_recall = True
         writer_task = asyncio.create_task(self._write_loop())
         try:
             reason = await self._read_loop()
