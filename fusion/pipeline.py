@@ -277,8 +277,8 @@ def colorize_session(session: str | Path | FrameSource, camera: str | Path | Cam
     fc = cfg.fusion
     t_start = time.monotonic()
     timings: dict[str, float] = {}
-    inputs = _open_inputs(session, camera, extrinsics, lidar_topic, camera_topic)
-    _check_inputs(inputs)
+    inputs = open_colorize_inputs(session, camera, extrinsics, lidar_topic, camera_topic)
+    check_colorize_inputs(inputs)
     traj, pose_source = load_poses(poses, odometry, inputs.source, fc, show_progress)
     timings["poses"] = time.monotonic() - t_start
     _check_poses_meet_camera(inputs.source, traj, fc)
@@ -303,15 +303,17 @@ def colorize_session(session: str | Path | FrameSource, camera: str | Path | Cam
     return res, builder.map
 
 
-def _open_inputs(session: str | Path | FrameSource, camera: str | Path | CameraModel,
-                 extrinsics: str | Path | np.ndarray, lidar_topic: str | None, camera_topic: str | None) -> ColorizeInputs:
+def open_colorize_inputs(session: str | Path | FrameSource, camera: str | Path | CameraModel,
+                         extrinsics: str | Path | np.ndarray, lidar_topic: str | None,
+                         camera_topic: str | None) -> ColorizeInputs:
+    """The frame source, camera model and T_camera_lidar of a colourising run (`colorize_session`, `limrsf live`)."""
     source = session if isinstance(session, FrameSource) else open_source(session, lidar_topic, camera_topic)
     cam = camera if isinstance(camera, CameraModel) else read_camera_yaml(camera)
     T_cl = np.asarray(extrinsics, float) if isinstance(extrinsics, np.ndarray) else read_extrinsics_yaml(extrinsics)
     return ColorizeInputs(source, cam, T_cl, None if isinstance(camera, CameraModel) else camera)
 
 
-def _check_inputs(inputs: ColorizeInputs) -> None:
+def check_colorize_inputs(inputs: ColorizeInputs) -> None:
     """The session has camera frames, and its images are of the calibrated size: a wrong camera.yaml fails here,
     before any work (odometry included)."""
     source = inputs.source

@@ -34,7 +34,7 @@ import numpy as np
 
 from limrsf import __version__
 from limrsf.config import Config
-from limrsf.errors import FusionError, LimrsfError
+from limrsf.errors import ConfigError, FusionError, LimrsfError
 from limrsf.fileio import write_text
 from limrsf.live.feed import Arrival, FrameFeed
 from limrsf.live.guidance import BlindRegion, blind_regions
@@ -105,9 +105,9 @@ def _quantiles(values: list[float]) -> dict[str, float]:
 
 def peak_rss_mb() -> float:
     """This process's peak resident memory, MB (the mesh stage's reading: VmHWM, which exec does not carry over)."""
-    from limrsf.mesh.pipeline import _peak_memory_gb
+    from limrsf.mesh.pipeline import peak_memory_gb
 
-    return 1024.0 * _peak_memory_gb()
+    return 1024.0 * peak_memory_gb()
 
 
 class LiveLoop:
@@ -361,13 +361,13 @@ def run_live(replay: str | Path, camera: str | Path, extrinsics: str | Path, cfg
     """Replay the recording `replay` (session folder or bag) at `speed` through the live loop; write LIVE_OUTPUTS
     into `out` if given. With `serve`, meshes go out through the `limrsf serve` server (cfg.serve: host, port,
     protocol, web_port); `on_serving(ServeInfo)` is called once it listens (with the first mesh)."""
-    from limrsf.fusion.pipeline import _check_inputs, _open_inputs
+    from limrsf.fusion.pipeline import check_colorize_inputs, open_colorize_inputs
 
     cfg = cfg or Config()
     if speed <= 0:
-        raise LimrsfError(f"--speed must be positive, got {speed:g}")
-    inputs = _open_inputs(replay, camera, extrinsics, None, None)
-    _check_inputs(inputs)  # images of the calibrated size, camera frames present: before any work
+        raise ConfigError(f"--speed must be positive, got {speed:g}")
+    inputs = open_colorize_inputs(replay, camera, extrinsics, None, None)
+    check_colorize_inputs(inputs)  # images of the calibrated size, camera frames present: before any work
     out_dir = Path(out) if out is not None else None
     tmp = None
     if out_dir is not None:

@@ -100,7 +100,7 @@ class MeshResult:
         }
 
 
-def _peak_memory_gb() -> float:
+def peak_memory_gb() -> float:
     """This process's peak resident memory, GB. VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so a
     child of a big parent (the bench, a notebook) would report the parent's size as its own."""
     try:
@@ -323,7 +323,7 @@ def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None
     result = MeshResult(out, "paper" if paper else "fast", cloud_path, digest, counts, steps.timings,
                         _area_share(full, full.properties["blind"]), per_rule,
                         _area_share(simplified, simplified.properties["blind"]), depth, normals_from, parameters,
-                        _peak_memory_gb(), files, list(warnings))
+                        peak_memory_gb(), files, list(warnings))
     write_text(files["mesh_report.json"], json.dumps(result.report(), indent=2) + "\n")
     from limrsf.provenance import write_provenance
 
