@@ -143,9 +143,11 @@ def _find(root: Path, *names: str) -> Path | None:
     return next((root / n for n in names if (root / n).is_file()), None)
 
 
-def run_report(folder: str | Path, out: str | Path, cfg: Config | None = None, views: int = MAX_VIEWS) -> ReportResult:
+def run_report(folder: str | Path, out: str | Path, cfg: Config | None = None, views: int = MAX_VIEWS,
+               session: str | Path | None = None) -> ReportResult:
     """Write the audit report of `folder` to `out` (HTML) and `metrics.json` beside it; see the module docstring.
-    `views`: how many camera frames (spread over the session) the Table 4.4.2 analogue renders."""
+    `views`: how many camera frames (spread over the session) the Table 4.4.2 analogue renders; `session`: the
+    session folder when it is not `folder/session` or `folder` (`limrsf audit` keeps its outputs apart)."""
     from limrsf.eval.blindspot_eval import check_overlap, read_blind_mesh, read_points, truth_table
     from limrsf.eval.blindspot_metrics import evaluate_blindspots
     from limrsf.eval.blindspot_truth import read_blindspot_truth
@@ -161,8 +163,11 @@ def run_report(folder: str | Path, out: str | Path, cfg: Config | None = None, v
     if cloud is None or full is None:
         raise EvalError("not a demo or session output folder: needs colored.ply and mesh/mesh_full.ply "
                         "(what `limrsf demo` writes)", root)
-    session = root / "session" if (root / "session" / "session.yaml").is_file() else (
-        root if (root / "session.yaml").is_file() else None)
+    if session is not None:
+        session = Path(session) if (Path(session) / "session.yaml").is_file() else None  # a bag: no session
+    else:
+        session = root / "session" if (root / "session" / "session.yaml").is_file() else (
+            root if (root / "session.yaml").is_file() else None)
     gt = session / "gt" if session is not None and (session / "gt" / "coverage.npz").is_file() else None
     e = cfg.eval
     metrics: dict[str, Any] = {"folder": str(root.resolve())}

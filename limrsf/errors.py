@@ -73,6 +73,10 @@ class ServeError(LimrsfError):
     """Serving the mesh to headsets: a port in use or not ours to bind, a viewer certificate that will not load."""
 
 
+class AuditError(LimrsfError):
+    """Auditing many sessions: a Dask scheduler that cannot be reached, a cluster that cannot be started."""
+
+
 class OutputError(LimrsfError):
     """An output that cannot be written: unwritable folder, a folder where a file should go, a full disk."""
 
