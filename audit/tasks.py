@@ -63,7 +63,10 @@ def one_line(exc: BaseException) -> str:
 
 def calibration_source(job: SessionJob) -> tuple[str, list[str]]:
     """How the session gets its calibration ("session": calibrated from its captures; "given": --camera and
-    --extrinsics; "earlier": the files of an earlier run, calib not selected) and the input files that implies."""
+    --extrinsics; "earlier": the files of an earlier run, calib not selected; "none": no selected stage needs one)
+    and the input files that implies."""
+    if "calib" not in job.stages and "fusion" not in job.stages:
+        return "none", []
     has_captures = False
     if sp.is_session_folder(job.path):
         from limrsf.session import open_session
