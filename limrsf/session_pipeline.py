@@ -55,7 +55,7 @@ def check_recording(path: str | Path, out: Path) -> StageResult:
 
         info = describe(path)
         with open_source(path) as source:
-            first = next(iter(source.lidar_frames), None)
+            first = next(iter(source.lidar_frames()), None)
             if first is None:
                 raise SessionError("the recording has no LiDAR frames", path)
             n_points = frame_to_ply(out / "scan_000.ply", first)
@@ -124,13 +124,13 @@ def calibrate_session(path: str | Path, out: Path, cfg: Config, show_progress: b
 
 
 def camera_rate_hz(path: str | Path) -> float | None:
-    """The camera's frame rate of a session folder from its frames.csv (median interval), None if unknown."""
-    if not is_session_folder(path):
-        return None
-    from limrsf.session import open_session
+    """The camera's frame rate of a recording (session folder or bag) from its frames' stamps (median interval),
+    None when it has fewer than two."""
+    from limrsf.drivers.sources import open_source
 
-    stamps = np.array([r.device_stamp_ns for r in open_session(path).camera_records()], np.int64)
-    dt = np.diff(np.sort(stamps))
+    with open_source(path) as source:
+        stamps = np.sort(np.asarray(source.camera_mid_ns, np.int64))
+    dt = np.diff(stamps)
     dt = dt[dt > 0]
     return float(1e9 / np.median(dt)) if len(dt) else None
 
