@@ -43,9 +43,24 @@ class StopRequested(KeyboardInterrupt):
         self.reason = reason
 
 
+class StopFlag:
+    """Set by a stop signal (`stop_on_signals(flag)`) instead of raising: for loops that must not be interrupted
+    half-way through a step, and look at the flag between steps."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def set(self, reason: str) -> None:
+        self.reason = self.reason or reason
+
+    def is_set(self) -> bool:
+        return self.reason is not None
+
+
 @contextlib.contextmanager
-def stop_on_signals() -> Iterator[None]:
-    """SIGINT (Ctrl-C) and SIGTERM end a recording cleanly while this is active (main thread only).
+def stop_on_signals(flag: StopFlag | None = None) -> Iterator[None]:
+    """SIGINT (Ctrl-C) and SIGTERM end a recording cleanly while this is active (main thread only): they raise
+    StopRequested, or only set `flag` when one is given.
 
     Set explicitly: a process started as a shell's background job inherits SIGINT ignored, and Python then
     installs no Ctrl-C handler of its own; and SIGTERM (`kill`, systemd, a container stop) would otherwise end the
@@ -54,7 +69,9 @@ def stop_on_signals() -> Iterator[None]:
     reasons = {signal.SIGINT: "interrupted (Ctrl-C)", signal.SIGTERM: "terminated (SIGTERM)"}
 
     def handler(signum: int, _frame) -> None:
-        raise StopRequested(reasons[signum])
+        if flag is None:
+            raise StopRequested(reasons[signum])
+        flag.set(reasons[signum])
 
     old = {s: signal.signal(s, handler) for s in reasons}
     try:
@@ -272,6 +289,21 @@ def _write_provenance(out: Path, cfg: Config | None, inputs, lidar: OusterLive, 
     write_provenance(out, cfg, inputs, stage="record", parameters=params)
 
 
+def device_settings(cfg: Config, timestamp_mode: str | None = None, exposure_us: float | None = None,
+                    gain_db: float | None = None, frame_rate_hz: float | None = None, ptp: bool = False):
+    """(LiveSettings, CameraSettings) for the rig as `cfg` sets it up (lidar section; record section: timeouts,
+    pixel format, trigger); None leaves the device's own value. `record` and `limrsf live` open the rig so."""
+    from limrsf.drivers.camera_source import CameraSettings
+    from limrsf.drivers.ouster_live import LiveSettings
+
+    live = LiveSettings(lidar_mode=f"{cfg.lidar.columns}x{cfg.lidar.rate_hz}", udp_profile=cfg.lidar.udp_profile,
+                        timestamp_mode=timestamp_mode, lidar_port=cfg.lidar.udp_port, imu_port=cfg.lidar.udp_port + 1,
+                        timeout_s=cfg.record.lidar_timeout_s)
+    cam = CameraSettings(pixel_format=cfg.record.pixel_format, exposure_us=exposure_us, gain_db=gain_db,
+                         frame_rate_hz=frame_rate_hz, trigger=cfg.record.trigger, ptp=ptp)
+    return live, cam
+
+
 def record(out: str | Path, lidar_host: str, camera_id: str, cfg: Config, duration_s: float | None = None,
            lidar_meta: str | Path | None = None, timestamp_mode: str | None = None, exposure_us: float | None = None,
            gain_db: float | None = None, frame_rate_hz: float | None = None, ptp: bool = False,
@@ -279,16 +311,11 @@ def record(out: str | Path, lidar_host: str, camera_id: str, cfg: Config, durati
     """`limrsf record`: open the OS0-32 at `lidar_host` and the camera `camera_id` with the settings of `cfg`
     (lidar mode, UDP profile and port; record timeouts, pixel format, trigger) and record into `out` until
     Ctrl-C, SIGTERM, `duration_s` or a sensor going silent. None leaves the device's own value."""
-    from limrsf.drivers.camera_source import CameraSettings, open_camera
-    from limrsf.drivers.ouster_live import LiveSettings
+    from limrsf.drivers.camera_source import open_camera
     from limrsf.drivers.ouster_meta import load_meta
 
-    live = LiveSettings(lidar_mode=f"{cfg.lidar.columns}x{cfg.lidar.rate_hz}", udp_profile=cfg.lidar.udp_profile,
-                        timestamp_mode=timestamp_mode, lidar_port=cfg.lidar.udp_port, imu_port=cfg.lidar.udp_port + 1,
-                        timeout_s=cfg.record.lidar_timeout_s)
+    live, cam = device_settings(cfg, timestamp_mode, exposure_us, gain_db, frame_rate_hz, ptp)
     meta = load_meta(lidar_meta) if lidar_meta else None
-    cam = CameraSettings(pixel_format=cfg.record.pixel_format, exposure_us=exposure_us, gain_db=gain_db,
-                         frame_rate_hz=frame_rate_hz, trigger=cfg.record.trigger, ptp=ptp)
     with open_camera(camera_id, cam) as camera, OusterLive(lidar_host, live, meta=meta) as lidar, stop_on_signals():
         return record_session(out, lidar, camera, duration_s=duration_s, on_status=on_status,
                               camera_timeout_s=cfg.record.camera_timeout_s, cfg=cfg, inputs=(lidar_meta,))

@@ -105,3 +105,74 @@ def odometry_trajectory(frames: Callable[[], Iterable[LidarFrame]], cfg: FusionC
             raise FusionError("odometry needs at least two LiDAR frames with returns")
         traj = odo.trajectory()
     return traj
+
+
+class GuardedOdometry:
+    """Frame-by-frame KISS-ICP that notices when it loses track: a step faster than a carried rig can move
+    (`max_speed_m_s`, `max_turn_deg_s`, over the time between the two frames) is a jump, not motion.
+
+    On a jump kiss-icp is restarted from that frame (its local map holds the bad registration) and the new chain
+    of poses is put where the motion before the jump leads (constant velocity over the gap): the map built so far
+    stays consistent. The jumped frame's own pose is that guess, so it is marked and not to be mapped.
+    `step(frame)` -> (stamp_ns, T_map_lidar, jumped) or None (an empty or repeated frame).
+    """
+
+    def __init__(self, cfg: FusionConfig, max_speed_m_s: float, max_turn_deg_s: float) -> None:
+        self.cfg, self.max_speed_m_s, self.max_turn_deg_s = cfg, max_speed_m_s, max_turn_deg_s
+        self.odo = Odometry(cfg)
+        self.correction = np.eye(4)  # T_map_odom of the current kiss-icp chain
+        self.stamps: list[int] = []
+        self.poses: list[np.ndarray] = []  # T_map_lidar
+        self.jumps: list[dict] = []  # stamp_ns, step_m, turn_deg of each jump
+        self._first_start: int | None = None  # the first frame's earliest return
+
+    def step(self, frame: LidarFrame) -> tuple[int, np.ndarray, bool] | None:
+        from limrsf.transforms import invert, rotation_angle_deg
+
+        got = self.odo.step(frame)
+        if got is None:
+            return None
+        stamp, raw = got
+        if self._first_start is None:
+            self._first_start = self.odo.first_stamp
+        pose = self.correction @ raw
+        jumped = False
+        if self.poses:
+            dt = max((stamp - self.stamps[-1]) / 1e9, 1e-3)
+            step_m = float(np.linalg.norm(pose[:3, 3] - self.poses[-1][:3, 3]))
+            turn = rotation_angle_deg(self.poses[-1], pose)
+            if step_m > self.max_speed_m_s * dt or turn > self.max_turn_deg_s * dt:
+                jumped = True
+                self.jumps.append({"stamp_ns": int(stamp), "step_m": step_m, "turn_deg": turn, "dt_s": dt})
+                pose = self._predicted(stamp)
+                self.odo = Odometry(self.cfg)
+                self.odo.step(frame)  # the restarted chain's origin: this frame at the identity
+                self.correction = pose @ invert(np.asarray(self.odo.poses[-1]))
+        self.stamps.append(int(stamp))
+        self.poses.append(pose)
+        return int(stamp), pose, jumped
+
+    def _predicted(self, stamp: int) -> np.ndarray:
+        """The pose at `stamp` that the last two poses' motion leads to (the last pose when there is one)."""
+        from scipy.spatial.transform import Rotation
+
+        from limrsf.transforms import invert
+
+        if len(self.poses) < 2:
+            return self.poses[-1].copy()
+        rel = invert(self.poses[-2]) @ self.poses[-1]
+        f = (stamp - self.stamps[-1]) / max(self.stamps[-1] - self.stamps[-2], 1)
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(Rotation.from_matrix(rel[:3, :3]).as_rotvec() * f).as_matrix()
+        step[:3, 3] = rel[:3, 3] * f
+        return self.poses[-1] @ step
+
+    def trajectory(self) -> Trajectory:
+        """The corrected poses so far (the first frame's start gets the first pose, as `Odometry.trajectory`)."""
+        if not self.poses:
+            raise FusionError("odometry: no LiDAR frame with returns")
+        stamps, poses = list(self.stamps), list(self.poses)
+        if self._first_start is not None and self._first_start < stamps[0]:
+            stamps.insert(0, self._first_start)
+            poses.insert(0, poses[0])
+        return Trajectory(np.asarray(stamps, np.int64), np.stack(poses))

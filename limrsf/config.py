@@ -492,6 +492,13 @@ class LiveConfig(_Section):
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions
     min_region_m2: NonNegative = 0.05  # blind regions smaller than this are not reported
     status_interval_s: Positive = 1.0  # status line refresh
+    # A pose step faster than a carried rig moves is odometry losing track: warned, kiss-icp restarted, frame unmapped
+    max_speed_m_s: Positive = 3.0  # a brisk walk is 1.5 m/s
+    max_turn_deg_s: Positive = 360.0  # a fast pan of a handheld rig is about 180 deg/s
+    silent_after_s: Positive = 2.0  # no LiDAR frame for this long: the status line says so, the last mesh stays served
+    # Live sensors (--lidar, --camera)
+    lidar_gone_s: Positive = 60.0  # no LiDAR packet for this long: the sensor is gone, the loop stops and writes
+    camera_frames_kept: Count = 60  # newest camera frames held to pair LiDAR frames with (2 s at 30 Hz)
 
 
 @dataclass(frozen=True)

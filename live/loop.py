@@ -4,10 +4,11 @@ Two threads besides the frame reader (`FrameFeed`):
 - the loop (the caller's thread): takes each frame from the bounded queue, registers it (kiss-icp, plain: one
   pass, `fusion.odometry.Odometry`), then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with
   the trajectory so far); the voxels' return counts are the coverage map (`point_count` in colored.ply);
-- the mesher: every `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh
-  stage (`mesh_cloud`, fast mode, whole map), and the simplified mesh is published through the `limrsf serve`
-  server with header stamp = the sensor time of the newest LiDAR frame in it; the largest blind regions go to
-  the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String).
+- the mesher, a process of its own (`live.mesher`: in this one it starved the mapping): every
+  `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh stage (`mesh_cloud`,
+  fast mode, whole map), and the loop publishes the simplified mesh through the `limrsf serve` server with header
+  stamp = the sensor time of the newest LiDAR frame in it; the largest blind regions go to the status line and,
+  as JSON, to `live.blind_regions_topic` (std_msgs/String).
 
 Latency of a frame: from its release by the sensor (the replay clock) to the publication of the first mesh that
 holds it (to the mesh being ready when not serving). On stop (end of replay, --duration, Ctrl-C) the loop meshes
@@ -25,7 +26,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,9 +36,11 @@ import numpy as np
 from limrsf import __version__
 from limrsf.config import Config
 from limrsf.errors import ConfigError, FusionError, LimrsfError
+from limrsf.drivers.sources import FrameSource
 from limrsf.fileio import write_text
 from limrsf.live.feed import Arrival, FrameFeed
-from limrsf.live.guidance import BlindRegion, blind_regions
+from limrsf.live.guidance import BlindRegion
+from limrsf.live.mesher import MeshDone, MeshJob, Mesher
 from limrsf.trajectory import Trajectory
 
 LIVE_OUTPUTS = ("colored.ply", "poses.tum", "mesh", "live_report.json")
@@ -115,17 +118,24 @@ class LiveLoop:
 
     def __init__(self, inputs, cfg: Config, work: Path, speed: float | None, serve_options: dict[str, Any] | None,
                  on_serving: Callable[[Any], None] | None, show_status: bool) -> None:
-        from limrsf.fusion.odometry import Odometry
+        from limrsf.fusion.odometry import GuardedOdometry
+
+        from limrsf.live.camera_buffer import CameraBuffer
 
         self.inputs, self.cfg, self.work = inputs, cfg, work
         self.live = cfg.live
         self.feed = FrameFeed(inputs.source.lidar_frames, self.live.queue_frames, speed)
-        self.odo = Odometry(cfg.fusion)  # plain kiss-icp: one pass, its own deskew
+        # A live camera is a stream: its newest frames are kept to pair LiDAR frames with (a recording has them all).
+        self.camera = CameraBuffer(inputs.source.camera_frames, self.live.camera_frames_kept) \
+            if inputs.source.kind == "live" else None
+        # plain kiss-icp (one pass, its own deskew), restarted where it loses track
+        self.odo = GuardedOdometry(cfg.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s)
         self.builder = None
         self.serve_options, self.on_serving = serve_options, on_serving
         self.server = None
         self.show_status = show_status
-        self.mesher = ThreadPoolExecutor(1, "limrsf-live-mesh")
+        self.mesher = Mesher()
+        self.mesher_peak_mb = 0.0
         self._job: Future | None = None
         self._job_snapshot: _Snapshot | None = None
         self._snapshots = 0
@@ -136,6 +146,10 @@ class LiveLoop:
         self._pose: np.ndarray | None = None
         self.frames_mapped = 0
         self.frames_skipped = 0  # empty, repeated or outside the poses
+        self.frames_jumped: list[int] = []  # where odometry lost track (not mapped)
+        self.silences: list[dict] = []  # the LiDAR silent: after which frame, for how long (s)
+        self._silent_since: float | None = None
+        self._last_heard, self._last_heard_index = 0.0, -1
         self.frame_s: list[float] = []
         self.mapped: list[tuple[int, int]] = []
         self.latencies: list[float] = []
@@ -152,11 +166,21 @@ class LiveLoop:
         if step is None:
             self.frames_skipped += 1
             return
+        if step[2]:  # lost track: the frame's pose is a guess, the map is kept as it is
+            j = self.odo.jumps[-1]
+            self.frames_jumped.append(a.index)
+            self.warnings.append(f"odometry lost track at frame {a.index} (a step of {j['step_m']:.2f} m, "
+                                 f"{j['turn_deg']:.0f} deg in {j['dt_s']:.2f} s): restarted there, frame not mapped")
+            return
         traj = self.odo.trajectory()
+        src = self.inputs.source
+        mids, image, name = self.camera.snapshot() if self.camera is not None else \
+            (src.camera_mid_ns, src.camera_image, src.camera_name)
         if self.builder is None:
-            src = self.inputs.source
             self.builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.cfg.fusion,
-                                      src.camera_mid_ns, src.camera_image, src.meta, "footprint", src.camera_name)
+                                      mids, image, src.meta, "footprint", name)
+        elif self.camera is not None:
+            self.builder.camera_mid_ns, self.builder.camera_image, self.builder.camera_name = mids, image, name
         self.builder.traj = traj
         if self.builder.process(a.frame) in ("empty", "outside_poses"):
             self.frames_skipped += 1
@@ -167,6 +191,30 @@ class LiveLoop:
         self._pending.append(a)
         self._stamp_ns, self._pose = a.stamp_ns, step[1]
 
+    def _heard(self, a: Arrival) -> None:
+        """A frame came: a silence before it ends (and is put in the report)."""
+        if self._silent_since is not None:
+            self.silences.append({"after_frame": self._last_heard_index, "duration_s": a.arrived_s - self._silent_since
+                                  + self.live.silent_after_s})
+            if self.show_status:
+                print(f"live: LiDAR frames again after {self.silences[-1]['duration_s']:.1f} s", file=sys.stderr,
+                      flush=True)
+            self._silent_since = None
+        self._last_heard, self._last_heard_index = a.arrived_s, a.index
+
+    def _check_silence(self) -> None:
+        """No frame for `live.silent_after_s`: said once on the status line; the last mesh stays served."""
+        now = time.monotonic()
+        if self._silent_since is None and now - self._last_heard > self.live.silent_after_s:
+            self._silent_since = now
+            u = self.updates[-1] if self.updates else None
+            served = f"still serving mesh v{u.version}" if u and self.serve_options is not None else \
+                "keeping the map" + (f" and mesh v{u.version}" if u else "")
+            self.warnings.append(f"the LiDAR went silent after frame {self._last_heard_index} "
+                                 f"(no frame for {self.live.silent_after_s:g} s): {served}")
+            if self.show_status:
+                print(f"live: {self.warnings[-1]}", file=sys.stderr, flush=True)
+
     def _snapshot(self) -> _Snapshot:
         cols = self.builder.map.columns(self.cfg.fusion.uncolored_gray)
         self._snapshots += 1
@@ -176,19 +224,29 @@ class LiveLoop:
         return snap
 
     def _collect(self, wait: bool = False) -> None:
-        """Take the finished mesh job (waiting for it if asked); what it raised is raised here. The frames of a
-        version that could not be made wait for the next one (their latency runs on)."""
+        """Take the finished mesh version (waiting for it if asked) and publish it; what the mesher raised is raised
+        here. The frames of a version that could not be made wait for the next one (their latency runs on)."""
         if self._job is not None and (wait or self._job.done()):
             job, self._job = self._job, None
-            update = job.result()
-            if update is not None:
-                self.updates.append(update)
-            else:
+            done: MeshDone = job.result()
+            self.mesher_peak_mb = max(self.mesher_peak_mb, done.peak_rss_mb)
+            if done.mesh is None:
+                self.warnings.append(f"mesh version {done.version} not made: {done.error}")
+                shutil.rmtree(done.folder, ignore_errors=True)
                 self._pending[:0] = self._job_snapshot.arrivals
+                return
+            self.updates.append(self._published(self._job_snapshot, done))
 
     def _submit(self) -> None:
-        self._job_snapshot = self._snapshot()
-        self._job = self.mesher.submit(self._make_mesh, self._job_snapshot)
+        from limrsf.ply import write_ply
+
+        snap = self._job_snapshot = self._snapshot()
+        folder = self.work / f"update_{snap.version:04d}"
+        folder.mkdir(parents=True, exist_ok=True)
+        cloud = folder / "map.ply"
+        write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
+        self._job = self.mesher.submit(MeshJob(snap.version, cloud, folder, self.cfg, snap.trajectory, snap.pose,
+                                               self.live.blind_regions, self.live.min_region_m2))
         self._last_submit = time.monotonic()
 
     def _maybe_update(self) -> None:
@@ -205,30 +263,41 @@ class LiveLoop:
         lat = f"latency p95 {np.percentile(self.latencies, 95):.1f} s" if self.latencies else "no mesh yet"
         mesh = f"mesh v{u.version} ({u.vertices:,} vertices)" if u else "mesh -"
         blind = f"; blind: {u.regions[0].text} ({u.regions[0].area_m2:.1f} m^2)" if u and u.regions else ""
+        silent = f" | LiDAR SILENT {now - self._last_heard:.0f} s" if self._silent_since is not None else ""
         line = (f"live {now - self.started:5.1f} s | frames {self.feed.frames_in} in, {self.feed.dropped} dropped, "
-                f"{self.feed.pending} queued | map {voxels:,} voxels | {mesh} | {lat}{blind}")
+                f"{self.feed.pending} queued | map {voxels:,} voxels | {mesh} | {lat}{blind}{silent}")
         end = "\r" if sys.stderr.isatty() and not force else "\n"
         print(line, end=end, file=sys.stderr, flush=True)
 
     def run(self, duration_s: float | None) -> str:
         """Map frames until the replay ends, `duration_s` passes or a stop signal; why it stopped."""
-        from limrsf.drivers.recorder import StopRequested, stop_on_signals
+        from limrsf.drivers.recorder import StopFlag, stop_on_signals
 
-        self.started = self._last_submit = time.monotonic()
-        signals = stop_on_signals() if threading.current_thread() is threading.main_thread() else contextlib.nullcontext()
-        reason = "end of replay"
+        self.mesher.wait_ready()  # its imports before the first frame, not in the first version's latency
+        self.started = self._last_submit = self._last_heard = time.monotonic()
+        stop = StopFlag()  # a signal only sets it: a frame half-mapped or a version half-published would be lost
+        signals = stop_on_signals(stop) if threading.current_thread() is threading.main_thread() \
+            else contextlib.nullcontext()
+        reason = "end of replay" if self.camera is None else "the LiDAR stream ended"
         self.feed.start()
+        if self.camera is not None:
+            self.camera.start()
         try:
             with signals:
-                while True:
+                while not stop.is_set():
                     if duration_s is not None and time.monotonic() - self.started >= duration_s:
                         reason = "duration"
                         break
                     a = self.feed.get(0.05)
                     if a is not None:
+                        self._heard(a)
                         self._map(a)
-                    elif self.feed.finished:
-                        if self.feed.error is not None:
+                    elif not self.feed.finished:
+                        self._check_silence()
+                    else:
+                        if self.feed.error is not None and self.camera is not None:
+                            reason = f"the LiDAR went silent ({self.feed.error.message})"
+                        elif self.feed.error is not None:
                             reason = "replay ended early"
                             self.warnings.append(f"the replay ended early: {self.feed.error}")
                         break
@@ -236,49 +305,33 @@ class LiveLoop:
                     self._maybe_update()
                     self._status()
                 self.feed.stop()
-                self._collect(wait=True)
-                if self._pending and self.builder is not None:
+                self._collect(wait=True)  # after a stop signal, the mesh being made is the last one
+                if stop.is_set():
+                    reason = stop.reason
+                elif self._pending and self.builder is not None:
                     self._submit()  # the last frames into a last mesh
                     self._collect(wait=True)
-        except StopRequested as exc:
-            reason = exc.reason
-            self.feed.stop()
-            self._collect(wait=True)  # the mesh being made is the last one
         finally:
             self.feed.stop()
+            if self.camera is not None:
+                self.inputs.source.stop()  # both live streams end at their next poll
+                self.camera.join()
             self.feed.join()
-            self.mesher.shutdown(wait=True)
+            self.mesher.close()
         self._status(force=True)
         return reason
 
-    # ---- the mesher's thread ---------------------------------------------------------------------------------
-    def _make_mesh(self, snap: _Snapshot) -> Update | None:
-        from limrsf.mesh.io import read_mesh_ply
-        from limrsf.mesh.pipeline import mesh_cloud
-        from limrsf.ply import write_ply
-
-        folder = self.work / f"update_{snap.version:04d}"
-        folder.mkdir(parents=True, exist_ok=True)
-        cloud = folder / "map.ply"
-        write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
-        try:
-            res = mesh_cloud(cloud, folder, self.cfg, trajectory=snap.trajectory, show_progress=False)
-        except LimrsfError as exc:  # too little map yet (the first seconds): the next update tries again
-            self.warnings.append(f"mesh version {snap.version} not made: {exc}")
-            shutil.rmtree(folder, ignore_errors=True)
-            return None
-        cloud.unlink()  # the map at this update; colored.ply is written at the end
-        mesh_path = res.files["mesh_simplified.ply"]
-        regions = blind_regions(read_mesh_ply(mesh_path), snap.pose, n=self.live.blind_regions,
-                                min_area_m2=self.live.min_region_m2)
+    # ---- publishing ----------------------------------------------------------------------------------------------
+    def _published(self, snap: _Snapshot, done: MeshDone) -> Update:
+        """Publish a version made by the mesher; its frames' latencies; only the newest version's files kept."""
         ready = time.monotonic()
-        version = self._publish(mesh_path, snap.stamp_ns, regions)
+        version = self._publish(done.mesh, snap.stamp_ns, done.regions)
         published = time.monotonic()
         self.latencies += [published - a.arrived_s for a in snap.arrivals]
-        for old in self.updates[-1:]:  # only the newest mesh is kept
+        for old in self.updates[-1:]:
             shutil.rmtree(old.folder, ignore_errors=True)
-        return Update(version, snap.stamp_ns, snap.frames_mapped, ready - snap.taken_s, published, folder,
-                      res.counts["vertices_simplified"], res.blind_fraction_simplified, regions)
+        return Update(version, snap.stamp_ns, snap.frames_mapped, ready - snap.taken_s, published, done.folder,
+                      done.vertices, done.blind_fraction, done.regions)
 
     def _publish(self, mesh_path: Path, stamp_ns: int, regions: list[BlindRegion]) -> int:
         """Publish the mesh (the server starts with the first one) and the blind regions; the version number."""
@@ -312,8 +365,14 @@ class LiveLoop:
         return {
             "latency_s": _quantiles(self.latencies), "latency_to": "published" if self.serve_options is not None else "meshed",
             "frames_in": self.feed.frames_in, "frames_dropped": self.feed.dropped, "frames_mapped": self.frames_mapped,
-            "frames_skipped": self.frames_skipped, "frames_left_in_queue": self.feed.pending,
-            "updates": len(self.updates), "peak_rss_mb": peak_rss_mb(),
+            "frames_skipped": self.frames_skipped,
+            "frames_jumped": self.frames_jumped, "silences": self.silences,
+            "frames_colored": self.builder.counts.colored if self.builder is not None else 0,
+            "camera_frames_in": self.camera.frames_in if self.camera is not None else None, "frames_left_in_queue": self.feed.pending,
+            "updates": len(self.updates),
+            # Both processes' peaks added: an upper bound of what the loop held at once.
+            "peak_rss_mb": peak_rss_mb() + self.mesher_peak_mb,
+            "peak_rss_mb_by_process": {"loop": peak_rss_mb(), "mesher": self.mesher_peak_mb},
             "stop_reason": reason, "duration_s": time.monotonic() - self.started, "speed": speed,
             "queue_frames": self.live.queue_frames, "update_period_s": self.live.update_period_s,
             "frame_s": _quantiles(self.frame_s), "mesh_s": _quantiles([u.mesh_s for u in self.updates]),
@@ -337,7 +396,9 @@ class LiveLoop:
             self.builder.map.write_ply(out / "colored.ply", fc.uncolored_gray, comments=(
                 "limrsf live: map frame, metres", "poses: kiss-icp odometry (one pass)",
                 f"fusion {fc.fusion_method}, voxel {fc.voxel_size_m} m"))
-            write_provenance(out / "colored.ply", self.cfg, inputs, stage="live", parameters={"speed": report["speed"]})
+            live = {"lidar": self.inputs.source.path} if self.camera is not None else {}
+            write_provenance(out / "colored.ply", self.cfg, inputs, stage="live",
+                             parameters={"speed": report["speed"], **live})
             write_tum(out / "poses.tum", self.odo.trajectory())
         if self.updates:
             _replace_folder(self.updates[-1].folder, out / "mesh")
@@ -354,20 +415,51 @@ def _replace_folder(src: Path, dst: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def run_live(replay: str | Path, camera: str | Path, extrinsics: str | Path, cfg: Config | None = None,
-             out: str | Path | None = None, speed: float = 1.0, serve: bool = False,
+def open_live_inputs(lidar: str, camera_id: str, camera: str | Path, extrinsics: str | Path, cfg: Config,
+                     lidar_meta: str | Path | None = None):
+    """The live rig as the loop's inputs (fusion.pipeline.ColorizeInputs of a LiveSource): the sensor at `lidar`
+    (its metadata from `lidar_meta` where the host serves none, e.g. a replay on loopback) and the camera
+    `camera_id`, opened with the lidar and record sections' settings as `limrsf record` opens them. The LiDAR
+    stream ends after `live.lidar_gone_s` without a packet (shorter silences are said and waited out)."""
+    from dataclasses import replace
+
+    from limrsf.camera import read_camera_yaml
+    from limrsf.drivers.ouster_meta import load_meta
+    from limrsf.drivers.recorder import device_settings
+    from limrsf.drivers.sources import open_source
+    from limrsf.fusion.pipeline import ColorizeInputs
+    from limrsf.rig import read_extrinsics_yaml
+
+    cam_model, T_camera_lidar = read_camera_yaml(camera), read_extrinsics_yaml(extrinsics)  # before the devices
+    live, cam = device_settings(cfg)
+    source = open_source(lidar=lidar, camera=camera_id, meta=load_meta(lidar_meta) if lidar_meta else None,
+                         live_settings=replace(live, timeout_s=cfg.live.lidar_gone_s), camera_settings=cam)
+    source.camera_timeout_s = cfg.live.lidar_gone_s  # a silent camera leaves the map uncoloured, not stopped
+    return ColorizeInputs(source, cam_model, T_camera_lidar, camera)
+
+
+def run_live(replay: str | Path | FrameSource | None, camera: str | Path, extrinsics: str | Path,
+             cfg: Config | None = None, out: str | Path | None = None, speed: float = 1.0, serve: bool = False,
              duration_s: float | None = None, on_serving: Callable[[Any], None] | None = None,
-             show_status: bool = True) -> LiveResult:
-    """Replay the recording `replay` (session folder or bag) at `speed` through the live loop; write LIVE_OUTPUTS
-    into `out` if given. With `serve`, meshes go out through the `limrsf serve` server (cfg.serve: host, port,
-    protocol, web_port); `on_serving(ServeInfo)` is called once it listens (with the first mesh)."""
+             show_status: bool = True, lidar: str | None = None, camera_id: str | None = None,
+             lidar_meta: str | Path | None = None) -> LiveResult:
+    """Run the live loop on the recording `replay` (session folder, bag, or a FrameSource of a recording) played
+    back at `speed`, or with `replay` None on the live rig (`lidar` host, `camera_id`; see open_live_inputs) until
+    Ctrl-C or `duration_s`; write LIVE_OUTPUTS into `out` if given. With `serve`, meshes go out through the
+    `limrsf serve` server (cfg.serve: host, port, protocol, web_port); `on_serving(ServeInfo)` is called once it
+    listens (with the first mesh)."""
     from limrsf.fusion.pipeline import check_colorize_inputs, open_colorize_inputs
 
     cfg = cfg or Config()
     if speed <= 0:
         raise ConfigError(f"--speed must be positive, got {speed:g}")
-    inputs = open_colorize_inputs(replay, camera, extrinsics, None, None)
-    check_colorize_inputs(inputs)  # images of the calibrated size, camera frames present: before any work
+    if replay is None:
+        if not lidar or not camera_id:
+            raise ConfigError("give a recording to replay, or both a LiDAR host and a camera id")
+        inputs, speed = open_live_inputs(lidar, camera_id, camera, extrinsics, cfg, lidar_meta), None
+    else:
+        inputs = open_colorize_inputs(replay, camera, extrinsics, None, None)
+        check_colorize_inputs(inputs)  # images of the calibrated size, camera frames present: before any work
     out_dir = Path(out) if out is not None else None
     tmp = None
     if out_dir is not None:
@@ -387,7 +479,8 @@ def run_live(replay: str | Path, camera: str | Path, extrinsics: str | Path, cfg
             loop.server.stop()
             loop.server = None
         if out_dir is not None:
-            loop.write(out_dir, report, [replay, camera, extrinsics])
+            recorded = [] if inputs.source.kind == "live" else [inputs.source.path]  # a host is no file to digest
+            loop.write(out_dir, report, [*recorded, camera, extrinsics, lidar_meta])
     finally:
         if loop.server is not None:
             loop.server.stop()

@@ -188,7 +188,8 @@ def test_truncated_replay_keeps_what_came_and_counts_drops(small_session, tmp_pa
     assert r["stop_reason"] == "replay ended early"
     assert any("lidar.pcap" in w for w in r["warnings"]), r["warnings"]
     assert 0 < r["frames_in"] < n_full
-    assert r["frames_dropped"] > 0 and r["frames_mapped"] + r["frames_dropped"] + r["frames_skipped"] == r["frames_in"]
+    assert r["frames_dropped"] > 0
+    assert r["frames_mapped"] + r["frames_dropped"] + r["frames_skipped"] + len(r["frames_jumped"]) == r["frames_in"]
     assert r["updates"] == 1 and (tmp_path / "out" / "mesh" / "mesh_full.ply").is_file()
     assert (tmp_path / "out" / "colored.ply").is_file() and res.report["frames_in"] == r["frames_in"]
 
@@ -254,3 +255,119 @@ def test_ctrl_c_writes_what_it_has(small_session, tmp_path):
     assert r["frames_in"] < len(_frame_stamps(small_session))  # stopped before the replay's end
     assert (out / "colored.ply").is_file() and (out / "poses.tum").is_file() and (out / "mesh" / "mesh_full.ply").is_file()
     assert "interrupted" in rest
+
+
+class _Edited:
+    """A recorded session whose LiDAR stream is edited on the way out (frames left out, frames turned), all else
+    the session's: a replay with a silent stretch and a pose jump, through the real reader."""
+
+    def __init__(self, source, skip: range, turn_from: int, turn_deg: float) -> None:
+        self._source, self.skip, self.turn_from = source, skip, turn_from
+        c, s = np.cos(np.radians(turn_deg)), np.sin(np.radians(turn_deg))
+        self.R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    def __getattr__(self, name):
+        return getattr(self._source, name)
+
+    def lidar_frames(self):
+        from dataclasses import replace
+
+        for k, f in enumerate(self._source.lidar_frames()):
+            if k in self.skip:
+                continue
+            # The rig turned 90 deg within one frame: no carried rig does that, so odometry must not follow it.
+            yield replace(f, xyz=f.xyz @ self.R.T) if k >= self.turn_from else f
+
+
+def test_guarded_odometry_no_false_jumps_and_catches_a_turn(small_session):
+    """On the real walk the guard flags nothing and leaves kiss-icp's poses as they are; a 90-degree turn within
+    one frame is flagged at that frame, and the poses after it go on from where the motion before led."""
+    from limrsf.drivers.sources import open_source
+    from limrsf.fusion.odometry import GuardedOdometry, Odometry
+    from limrsf.transforms import rotation_angle_deg
+
+    cfg = Config()
+    frames = list(open_source(small_session).lidar_frames())
+    plain, guarded = Odometry(cfg.fusion), GuardedOdometry(cfg.fusion, cfg.live.max_speed_m_s, cfg.live.max_turn_deg_s)
+    for f in frames:
+        plain.step(f)
+        guarded.step(f)
+    assert guarded.jumps == []
+    np.testing.assert_allclose(guarded.trajectory().poses, plain.trajectory().poses, atol=1e-9)
+
+    edited = list(_Edited(open_source(small_session), range(0), 30, 90.0).lidar_frames())
+    g = GuardedOdometry(cfg.fusion, cfg.live.max_speed_m_s, cfg.live.max_turn_deg_s)
+    jumped = [k for k, f in enumerate(edited) if (s := g.step(f)) is not None and s[2]]
+    assert jumped == [30], g.jumps
+    def steps(P):
+        return np.array([rotation_angle_deg(P[k], P[k + 1]) for k in range(len(P) - 1)])
+
+    # No 90-degree step left in the trajectory: the largest is the walk's own (kiss-icp's first frames turn most).
+    assert steps(g.trajectory().poses).max() <= steps(plain.trajectory().poses).max() + 1.0
+
+
+def test_silent_lidar_and_lost_track_are_said_and_the_map_kept(small_session, tmp_path):
+    """Frames 25-49 never come (2.5 s of silence) and the rig 'turns' 90 deg at frame 12: the loop says both,
+    keeps serving, maps the frames around them, and leaves the jumped frame out of the map."""
+    from limrsf.drivers.sources import open_source
+    from limrsf.live import run_live
+
+    camera, extrinsics = _gt(small_session)
+    source = _Edited(open_source(small_session), range(25, 50), 12, 90.0)
+    res = run_live(source, camera, extrinsics, _cfg(live={"update_period_s": 1000.0}), out=tmp_path / "out",
+                   speed=1.0, show_status=False)
+    r = json.loads((tmp_path / "out" / "live_report.json").read_text())
+    # Frames are numbered as they came (the left-out ones not counted). kiss-icp may lose track again just after
+    # the silence (its constant-velocity guess spans one frame, not the gap): the guard catches that too.
+    assert r["frames_jumped"][0] == 12 and all(k >= 25 for k in r["frames_jumped"][1:]), r["warnings"]
+    assert any("lost track at frame 12" in w for w in r["warnings"])
+    assert len(r["silences"]) == 1 and r["silences"][0]["after_frame"] == 24
+    assert 2.0 < r["silences"][0]["duration_s"] < 4.0
+    assert any("went silent after frame 24" in w for w in r["warnings"])
+    assert r["frames_mapped"] == 60 - 25 - len(r["frames_jumped"]) - r["frames_skipped"] and r["frames_dropped"] == 0
+    assert r["updates"] >= 1 and res.report["frames_in"] == 35
+
+
+def test_live_rig_a_pcap_over_udp_and_the_aravis_fake_camera(small_session, tmp_path):
+    """`limrsf live` on live sensors: the session's capture sent over UDP on loopback as the OS0-32 sends it, and
+    Aravis's fake camera. Both streams are read as they come, the LiDAR frames mapped and meshed, and images paired
+    with them once the camera's clock offset is given (the fake camera stamps wall time, the capture its own)."""
+    import time
+
+    from limrsf.camera import CameraModel, write_camera_yaml
+    from limrsf.drivers.ouster import read_frames
+    from limrsf.drivers.ouster_replay import PcapReplayer
+    from limrsf.fusion.deskew import frame_span_ns
+    from limrsf.live import run_live
+
+    pytest.importorskip("limrsf.drivers.aravis_camera")
+    try:
+        import gi
+
+        gi.require_version("Aravis", "0.8")
+        from gi.repository import Aravis  # noqa: F401
+    except (ImportError, ValueError) as exc:
+        pytest.skip(f"Aravis 0.8 typelib / PyGObject not importable: {exc}")
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    camera_yaml = tmp_path / "fake.yaml"  # the fake camera's 512 x 512 images
+    write_camera_yaml(camera_yaml, CameraModel(512, 512, 400.0, 400.0, 256.0, 256.0, name="fake"))
+    pcap = small_session / "lidar.pcap"
+    first_ns = frame_span_ns(next(iter(read_frames(pcap))))[0]
+    delay_s = 3.0  # the replayer starts sending this long after now, the loop ready by then
+    offset_ms = (first_ns - (time.time_ns() + delay_s * 1e9)) / 1e6  # camera (wall) clock -> the capture's clock
+    cfg = _cfg(lidar={"udp_port": port}, live={"update_period_s": 1000.0, "lidar_gone_s": 2.0},
+               fusion={"camera_offset_ms": offset_ms, "max_time_gap_ms": 400.0})
+    with PcapReplayer(pcap, port=port, rate=1.0, start_delay_s=delay_s) as rep:
+        res = run_live(None, camera_yaml, small_session / "gt" / "extrinsics.yaml", cfg, out=tmp_path / "out",
+                       show_status=False, lidar="127.0.0.1", camera_id="fake",
+                       lidar_meta=small_session / "lidar.json")
+    r = res.report
+    n = len(_frame_stamps(small_session))
+    assert rep.sent > 0 and r["stop_reason"].startswith("the LiDAR went silent"), r["stop_reason"]
+    assert r["frames_in"] >= n - 2 and r["frames_dropped"] == 0 and r["frames_mapped"] >= n - 4
+    assert r["camera_frames_in"] > 10 and r["frames_colored"] > 0.5 * r["frames_mapped"], r
+    assert r["updates"] >= 1 and (tmp_path / "out" / "mesh" / "mesh_simplified.glb").is_file()

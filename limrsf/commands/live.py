@@ -13,6 +13,8 @@ def add_to(sub: argparse._SubParsersAction) -> None:
                  run_live_command)
     sp.add_argument("--lidar", metavar="HOST", help="sensor hostname or IP (with --camera)")
     sp.add_argument("--camera", metavar="ID", help="camera id, as `record` takes it (with --lidar)")
+    sp.add_argument("--lidar-meta", type=existing("file"), metavar="JSON",
+                    help="the sensor's metadata, where it serves none (with --lidar; e.g. a pcap replayed over UDP)")
     sp.add_argument("--replay", type=existing("path"), metavar="SESSION|BAG|PCAP", help="instead of the live rig")
     sp.add_argument("--speed", type=float, default=1.0, help="replay speed (default 1.0: real time)")
     sp.add_argument("--camera-calib", required=True, type=existing("file"), metavar="camera.yaml")
@@ -29,13 +31,13 @@ def add_to(sub: argparse._SubParsersAction) -> None:
 def run_live_command(args: argparse.Namespace, cfg: Config) -> int:
     import sys
 
-    from limrsf.errors import InputError
+    from limrsf.errors import ConfigError
     from limrsf.live import run_live
 
-    if args.replay is None:
-        raise InputError("live sensors (--lidar, --camera) are not supported by `limrsf live` yet: record a session "
-                         "(`limrsf record`) and give it with --replay" if args.lidar or args.camera
-                         else "give --replay SESSION|BAG (or --lidar HOST --camera ID)")
+    if args.replay is not None and (args.lidar or args.camera):
+        raise ConfigError("give either --replay or the live rig (--lidar HOST --camera ID), not both")
+    if args.replay is None and not (args.lidar and args.camera):
+        raise ConfigError("give --replay SESSION|BAG, or the live rig: both --lidar HOST and --camera ID")
 
     def serving(info) -> None:
         print_lines(info.summary_lines())
@@ -44,5 +46,6 @@ def run_live_command(args: argparse.Namespace, cfg: Config) -> int:
         sys.stdout.flush()
 
     res = run_live(args.replay, args.camera_calib, args.extrinsics, cfg, out=args.out, speed=args.speed,
-                   serve=args.serve, duration_s=args.duration, on_serving=serving, show_status=not args.quiet)
+                   serve=args.serve, duration_s=args.duration, on_serving=serving, show_status=not args.quiet,
+                   lidar=args.lidar, camera_id=args.camera, lidar_meta=args.lidar_meta)
     return print_lines(res.summary_lines())
