@@ -29,8 +29,9 @@ ON_PLANE_M = 0.05  # a pixel whose return is this close to the board plane belon
 def ring_edges(xyz: np.ndarray, returns: np.ndarray, board_points: np.ndarray) -> np.ndarray:
     """(E, 2, 3) pairs (p_on, p_prev) at both ends of every ring's run of board returns, in a destaggered
     (H, W, 3) image whose pixels with a return are `returns`; `board_points` are the board's returns (the
-    finder's). A run must be bounded by a pixel with a return off the board (further away, or nearer: an
-    occluder is no edge, so is dropped), not by a missing return (a dropout hides where the edge is)."""
+    finder's). A run must be bounded by a pixel with a return off the board's plane (by more than ON_PLANE_M)
+    and not nearer (an occluder is no edge, so is dropped), not by a missing return (a dropout hides where the
+    edge is) nor by a return on the plane that the finder left out (the run goes on past it)."""
     from scipy.spatial import cKDTree
 
     H, W = returns.shape
@@ -42,6 +43,11 @@ def ring_edges(xyz: np.ndarray, returns: np.ndarray, board_points: np.ndarray) -
     on[idx[np.isfinite(d)]] = True
     on, ret = on.reshape(H, W), ret.reshape(H, W)
     r = np.linalg.norm(xyz, axis=2)
+    # A return on the board's plane that the finder left out (a noise tail it trimmed) splits a ring's run
+    # inside the board: its ends there are no edges. Off the plane, the next return is off the board.
+    c = board_points.mean(axis=0)
+    normal = np.linalg.svd(board_points - c, full_matrices=False)[2][2]
+    off_plane = np.abs((xyz - c) @ normal) > ON_PLANE_M
     out = []
     for row in np.flatnonzero(on.sum(axis=1) >= MIN_RUN):  # rows hold tens of board returns: a loop over rings
         cols = np.flatnonzero(on[row])
@@ -51,8 +57,9 @@ def ring_edges(xyz: np.ndarray, returns: np.ndarray, board_points: np.ndarray) -
                 continue
             for end, prev, out_col in ((run[0], run[1], run[0] - 1), (run[-1], run[-2], run[-1] + 1)):
                 out_col %= W
-                if not ret[row, out_col] or r[row, out_col] < r[row, end] - ON_PLANE_M:
-                    continue  # a dropout or an occluder beside the board: no edge there
+                if not ret[row, out_col] or r[row, out_col] < r[row, end] - ON_PLANE_M \
+                        or not off_plane[row, out_col]:
+                    continue  # a dropout, an occluder or more of the board's plane beside the run: no edge there
                 out.append((xyz[row, end], xyz[row, prev]))
     return np.asarray(out, float).reshape(-1, 2, 3)
 
@@ -82,15 +89,25 @@ def _sides(outline: np.ndarray) -> np.ndarray:
     return np.array([outline[0, 0], outline[2, 0], outline[0, 1], outline[2, 1]])
 
 
-def assign_sides(outline: np.ndarray, xy: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def assign_sides(outline: np.ndarray, xy: np.ndarray, step: np.ndarray,
+                 sensor_xy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For crossings `xy` (board frame) of a board with `outline` (4, 3): (kept (E,) bool, side (E,) 0-3 of left,
-    right, top, bottom, sigma (E,) metres: spacing across the side / sqrt(12), at least EDGE_SIGMA_MIN_M)."""
+    right, top, bottom, sigma (E,) metres: spacing across the side / sqrt(12), at least EDGE_SIGMA_MIN_M).
+
+    With `sensor_xy`, the LiDAR's position in the board frame (x, y), crossings on a side whose face (the board's
+    thickness) the LiDAR sees are left out: rays that just miss the printed face hit that face, behind it, and
+    moved along their rays onto the board plane they land outside the outline (by thickness x tan(incidence),
+    millimetres: a board that looks larger). A side the LiDAR sees edge-on or from behind has no such hits."""
     lines = _sides(outline)
     dist = np.abs(np.stack([xy[:, 0] - lines[0], xy[:, 0] - lines[1], xy[:, 1] - lines[2], xy[:, 1] - lines[3]], 1))
     order = np.argsort(dist, axis=1)
     side = order[:, 0]
     second = np.take_along_axis(dist, order[:, 1:2], axis=1)[:, 0]
     kept = second > CORNER_CLEARANCE_M
+    if sensor_xy is not None:  # the sensor beyond a side's line sees that side's face
+        seen = np.array([sensor_xy[0] < lines[0], sensor_xy[0] > lines[1], sensor_xy[1] < lines[2],
+                         sensor_xy[1] > lines[3]])
+        kept &= ~seen[side]
     across = np.abs(step[np.arange(len(step)), np.where(side < 2, 0, 1)])
     return kept, side, np.maximum(across / np.sqrt(12.0), EDGE_SIGMA_MIN_M)
 

@@ -10,6 +10,13 @@ measures well; the rectangle's in-plane position is not, so the corners from the
 Residuals are weighted by robust sigmas estimated from the data, so the covariance from the Jacobian is in
 physical units.
 
+With `extrinsics.use_edges`, each view's ring ends on the board (`calib.board_edges`) add one residual each: the
+edge crossing, carried into the board frame through T_camera_lidar and the view's T_camera_board, against the
+outline side nearest to it at the start, whitened by its own sigma (return spacing / sqrt(12)). Planes fix the
+translation only along the normals the views span; a ring crossing a side fixes the board's in-plane position
+across that side, which is what boards tilted alike leave weak. Edges beyond `outlier_sigmas` are left out as
+the other residuals are.
+
 The joint solve, in steps: residuals at the start -> noise levels -> inliers -> solve -> residuals -> inliers
 again (and once more if they changed) -> uncertainty -> result.
 """
@@ -25,6 +32,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
+from limrsf.calib.board_edges import assign_sides, crossings, edge_residuals
 from limrsf.calib.pnp import (
     ExtrinsicResult,
     ImageFit,
@@ -45,7 +53,8 @@ from limrsf.transforms import apply, invert, make_transform
 
 MIN_INCIDENCE_COS = 0.1  # returns hitting the board more grazing than ~84 degrees carry no plane information
 READMIT_SHARE = 0.9  # a left-out view comes back when this share of its returns lie on its predicted plane
-FD_STEP = 1e-7  # finite-difference step of the corner rows' Jacobian (rad, m)
+FD_STEP = 1e-7  # finite-difference step of the corner and edge rows' Jacobian (rad, m)
+EDGE_START_TOL_M = 0.05  # at the start (the PnP extrinsic, off by a centimetre or two) edges this far off are out
 
 
 @dataclass(frozen=True)
@@ -124,9 +133,10 @@ def _consistent_views(T_cb: list[np.ndarray], views: list[BoardView], cfg: Extri
 
 def solve_board_views(
     cam: CameraModel, views: list[BoardView], cfg: ExtrinsicsConfig = ExtrinsicsConfig(),
-    plane_refinement: bool | None = None,
+    plane_refinement: bool | None = None, use_edges: bool | None = None,
 ) -> ExtrinsicResult:
-    """T_camera_lidar from board views: PnP on rectangle corners, then the joint refinement (see module doc)."""
+    """T_camera_lidar from board views: PnP on rectangle corners, then the joint refinement (see module doc);
+    `plane_refinement` and `use_edges` override the config's switches."""
     if len(views) < cfg.min_views:
         raise CalibrationError(f"need at least {cfg.min_views} board views seen by both sensors, got {len(views)}")
     all_views, all_T_cb = views, [board_pose_in_camera(cam, v.corners_board, v.ids, v.uv) for v in views]
@@ -145,14 +155,15 @@ def solve_board_views(
     refine = cfg.plane_refinement if plane_refinement is None else plane_refinement
     if not refine:
         return dataclasses.replace(start, method="pnp-board-corners", rejected_views=outliers)
-    res = refine_board_planes(JointProblem(cam, views, T_cb, start.T_camera_lidar), start.image, cfg)
+    edges = cfg.use_edges if use_edges is None else use_edges
+    res = refine_board_planes(JointProblem(cam, views, T_cb, start.T_camera_lidar, edges), start.image, cfg)
     # A view is left out above when its LiDAR rectangle disagrees, but the refinement uses only its plane: a far
     # board on a few rings has a poor rectangle and a good plane. Views whose returns lie on the board plane
     # that the refined extrinsic predicts from the image come back.
     back = [k for k in outliers if _on_predicted_plane(res.T_camera_lidar, all_T_cb[k], all_views[k].lidar_points, cfg)]
     if back:
         again = JointProblem(cam, views + [all_views[k] for k in back], T_cb + [all_T_cb[k] for k in back],
-                             res.T_camera_lidar)
+                             res.T_camera_lidar, edges)
         res = refine_board_planes(again, start.image, cfg)
     rejected = [k for k in outliers if k not in back]
     return dataclasses.replace(res, T_initial=start.T_camera_lidar, rejected_views=rejected)
@@ -233,6 +244,7 @@ class JointProblem:
     views: list[BoardView]
     T_camera_board: list[np.ndarray]
     T_start: np.ndarray
+    use_edges: bool = False  # add the ring ends' residuals against the board outline (module doc)
 
     @property
     def n_params(self) -> int:
@@ -245,11 +257,49 @@ class JointProblem:
 
 
 @dataclass(frozen=True)
+class EdgeTerms:
+    """One view's edge crossings in the solve: the ring ends (E, 2, 3) (p_on, p_prev, LiDAR frame), the outline
+    side each is measured against (E,) (0-3: left, right, top, bottom) and its sigma (E,), metres."""
+
+    edges: np.ndarray
+    side: np.ndarray
+    sigma: np.ndarray
+
+    @classmethod
+    def none(cls) -> EdgeTerms:
+        return cls(np.zeros((0, 2, 3)), np.zeros(0, np.int64), np.zeros(0))
+
+    def residuals(self, outline: np.ndarray | None, T: np.ndarray, T_cb: np.ndarray) -> np.ndarray:
+        """(E,) signed distances (m) of the crossings from their sides, at T_camera_lidar T and T_camera_board."""
+        if not len(self.side):
+            return np.zeros(0)
+        return edge_residuals(outline, T, T_cb, self.edges, self.side)
+
+
+def _edge_terms(p: JointProblem) -> list[EdgeTerms]:
+    """Per view, the edges the solve uses, their sides chosen at the starting poses (crossings near a corner,
+    where the side is ambiguous, and on sides whose face the LiDAR sees, left out: `assign_sides`); none without
+    `use_edges` or for a view without an outline."""
+    out = []
+    for v, T_cb in zip(p.views, p.T_camera_board):
+        if not p.use_edges or v.outline is None or not len(v.edges):
+            out.append(EdgeTerms.none())
+            continue
+        xy, step = crossings(p.T_start, T_cb, v.edges)
+        sensor = invert(T_cb) @ p.T_start[:, 3]  # the LiDAR's origin in the board frame
+        kept, side, sigma = assign_sides(v.outline, xy, step, sensor[:2])
+        out.append(EdgeTerms(v.edges[kept], side[kept], sigma[kept]))
+    return out
+
+
+@dataclass(frozen=True)
 class JointResiduals:
-    """Per view, the corners' pixel residuals (M, 2) and the board returns' range residuals (N,), metres."""
+    """Per view, the corners' pixel residuals (M, 2), the board returns' range residuals (N,), metres, and the
+    edge crossings' distances from their outline sides (E,), metres."""
 
     pixels: list[np.ndarray]
     ranges: list[np.ndarray]
+    edges: list[np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -262,18 +312,21 @@ class NoiseLevels:
 
 @dataclass(frozen=True)
 class Inliers:
-    """Per view, which corners and which board returns the solve uses (bool masks)."""
+    """Per view, which corners, which board returns and which edge crossings the solve uses (bool masks)."""
 
     corners: list[np.ndarray]
     points: list[np.ndarray]
+    edges: list[np.ndarray]
 
     def same_as(self, other: Inliers) -> bool:
-        return all(np.array_equal(a, b) for a, b in zip(self.corners + self.points, other.corners + other.points))
+        return all(np.array_equal(a, b) for a, b in zip(self.corners + self.points + self.edges,
+                                                        other.corners + other.points + other.edges))
 
 
-def _residuals(p: JointProblem, T: np.ndarray, T_cb: list[np.ndarray]) -> JointResiduals:
+def _residuals(p: JointProblem, T: np.ndarray, T_cb: list[np.ndarray], et: list[EdgeTerms]) -> JointResiduals:
     return JointResiduals([reprojection(p.cam, Tc, v.object_points, v.uv) for Tc, v in zip(T_cb, p.views)],
-                          [_range_residuals(T, Tc, v.lidar_points) for Tc, v in zip(T_cb, p.views)])
+                          [_range_residuals(T, Tc, v.lidar_points) for Tc, v in zip(T_cb, p.views)],
+                          [e.residuals(v.outline, T, Tc) for Tc, v, e in zip(T_cb, p.views, et)])
 
 
 def _noise_levels(r: JointResiduals, cfg: ExtrinsicsConfig) -> NoiseLevels:
@@ -284,12 +337,15 @@ def _noise_levels(r: JointResiduals, cfg: ExtrinsicsConfig) -> NoiseLevels:
     return NoiseLevels(sigma_px, sigma_m)
 
 
-def _inliers(r: JointResiduals, noise: NoiseLevels, cfg: ExtrinsicsConfig, centred: bool) -> Inliers:
+def _inliers(r: JointResiduals, noise: NoiseLevels, et: list[EdgeTerms], cfg: ExtrinsicsConfig,
+             centred: bool) -> Inliers:
     """Observations within `cfg.outlier_sigmas` sigmas; `centred` measures ranges about each view's median (at
-    the start, before the extrinsic is refined)."""
+    the start, before the extrinsic is refined), and keeps edges within EDGE_START_TOL_M (the start's in-plane
+    error is what the edges are there to remove)."""
     k = cfg.outlier_sigmas
     return Inliers([np.linalg.norm(x, axis=1) < k * noise.pixel_px * np.sqrt(2) for x in r.pixels],
-                   [np.abs(x - np.median(x) if centred else x) < k * noise.range_m for x in r.ranges])
+                   [np.abs(x - np.median(x) if centred else x) < k * noise.range_m for x in r.ranges],
+                   [np.abs(x) < EDGE_START_TOL_M if centred else np.abs(x) < k * e.sigma for x, e in zip(r.edges, et)])
 
 
 def refine_board_planes(p: JointProblem, start_fit: ImageFit, cfg: ExtrinsicsConfig) -> ExtrinsicResult:
@@ -297,31 +353,34 @@ def refine_board_planes(p: JointProblem, start_fit: ImageFit, cfg: ExtrinsicsCon
 
     `start_fit` is the fit of the PnP start, whose pair counts the result reports.
     """
-    r = _residuals(p, p.T_start, p.T_camera_board)
+    et = _edge_terms(p)
+    r = _residuals(p, p.T_start, p.T_camera_board, et)
     noise = _noise_levels(r, cfg)
-    inl = _inliers(r, noise, cfg, centred=True)
+    inl = _inliers(r, noise, et, cfg, centred=True)
     x = np.zeros(p.n_params)
     for _ in range(2):  # solve, drop what the solution calls outliers, solve again
-        x, J = _solve_joint(p, noise, inl, x)
+        x, J = _solve_joint(p, noise, inl, et, x)
         T, T_cb = p.poses(x)
-        r = _residuals(p, T, T_cb)
-        new = _inliers(r, noise, cfg, centred=False)
+        r = _residuals(p, T, T_cb, et)
+        new = _inliers(r, noise, et, cfg, centred=False)
         same = new.same_as(inl)
         inl = new
         if same:
             break
-    u = _joint_uncertainty(r, inl, noise, J, len(x))
+    u = _joint_uncertainty(r, inl, noise, et, J, len(x))
     check_conditioning(u, cfg)
-    return _joint_result(T, r, inl, u, start_fit, p.T_start)
+    res = _joint_result(T, r, inl, u, start_fit, p.T_start)
+    return dataclasses.replace(res, n_edges=sum(int(m.sum()) for m in inl.edges))
 
 
-def _joint_uncertainty(r: JointResiduals, inl: Inliers, noise: NoiseLevels, J: csr_matrix,
+def _joint_uncertainty(r: JointResiduals, inl: Inliers, noise: NoiseLevels, et: list[EdgeTerms], J: csr_matrix,
                        n_params: int) -> Uncertainty:
     """The extrinsic's 6 x 6 covariance: the solve's residuals were in sigma units, so (J^T J)^-1 is scaled by the
     fitted variance of the real residuals."""
     sq = sum(float(np.sum(x[m] ** 2)) for x, m in zip(r.pixels, inl.corners)) / noise.pixel_px**2
     sq += sum(float(np.sum(x[m] ** 2)) for x, m in zip(r.ranges, inl.points)) / noise.range_m**2
-    n_obs = 2 * sum(int(m.sum()) for m in inl.corners) + sum(int(m.sum()) for m in inl.points)
+    sq += sum(float(np.sum((x[m] / e.sigma[m]) ** 2)) for x, m, e in zip(r.edges, inl.edges, et))
+    n_obs = 2 * sum(int(m.sum()) for m in inl.corners) + sum(int(m.sum()) for m in inl.points + inl.edges)
     s2 = sq / max(n_obs - n_params, 1)
     return Uncertainty(covariance(J, s2)[:6, :6])
 
@@ -337,19 +396,26 @@ def _joint_result(T: np.ndarray, r: JointResiduals, inl: Inliers, u: Uncertainty
                            T_initial=T_start)
 
 
-def _solve_joint(p: JointProblem, noise: NoiseLevels, inl: Inliers, x0: np.ndarray) -> tuple[np.ndarray, csr_matrix]:
+def _solve_joint(p: JointProblem, noise: NoiseLevels, inl: Inliers, et: list[EdgeTerms],
+                 x0: np.ndarray) -> tuple[np.ndarray, csr_matrix]:
     """One Levenberg-Marquardt solve of the joint problem on the inliers; the parameters and the (sparse) Jacobian.
 
     The LiDAR rows, tens of thousands, get their Jacobian in closed form (`_range_jacobian`); the few corner
-    rows per view by finite differences of the camera model.
+    and edge rows per view by finite differences (of the camera model; of the crossings through both poses).
     """
     cam, K = p.cam, len(p.views)
     sigma_px, sigma_m = noise.pixel_px, noise.range_m
     pts = [v.lidar_points[m] for v, m in zip(p.views, inl.points)]
     obj = [v.object_points[m] for v, m in zip(p.views, inl.corners)]
     uv = [v.uv[m] for v, m in zip(p.views, inl.corners)]
+    edg = [EdgeTerms(e.edges[m], e.side[m], e.sigma[m]) for e, m in zip(et, inl.edges)]
     n_px = [2 * len(o) for o in obj]
-    starts = np.cumsum([0] + [a + len(q) for a, q in zip(n_px, pts)])
+    starts = np.cumsum([0] + [a + len(q) + len(e.side) for a, q, e in zip(n_px, pts, edg)])
+
+    def edge_rows(k: int, x: np.ndarray) -> np.ndarray:
+        T = compose(p.T_start, x[:6])
+        Tc = compose(p.T_camera_board[k], x[6 + 6 * k : 12 + 6 * k])
+        return edg[k].residuals(p.views[k].outline, T, Tc) / edg[k].sigma
 
     def fun(x: np.ndarray) -> np.ndarray:
         T, Tcs = p.poses(x)
@@ -357,6 +423,7 @@ def _solve_joint(p: JointProblem, noise: NoiseLevels, inl: Inliers, x0: np.ndarr
         for k in range(K):
             out.append((reprojection(cam, Tcs[k], obj[k], uv[k]) / sigma_px).ravel())
             out.append(_range_residuals(T, Tcs[k], pts[k]) / sigma_m)
+            out.append(edge_rows(k, x))
         return np.concatenate(out)
 
     def jac(x: np.ndarray) -> csr_matrix:
@@ -376,6 +443,12 @@ def _solve_joint(p: JointProblem, noise: NoiseLevels, inl: Inliers, x0: np.ndarr
             d_ext, d_brd = _range_jacobian(T, Tcs[k], pts[k])
             blocks = ((starts[k], d_px, col_k), (starts[k] + n_px[k], d_ext @ J_ext / sigma_m, np.arange(6)),
                       (starts[k] + n_px[k], d_brd @ J_board / sigma_m, col_k))
+            if len(edg[k].side):  # d/d(extrinsic) and d/d(this view's board pose), by finite differences
+                e0, cols_e = edge_rows(k, x), np.concatenate([np.arange(6), col_k])
+                steps = np.zeros((len(cols_e), len(x)))
+                steps[np.arange(len(cols_e)), cols_e] = h
+                d_edge = np.stack([(edge_rows(k, x + dx) - e0) / h for dx in steps], axis=1)
+                blocks += ((starts[k] + n_px[k] + len(pts[k]), d_edge, cols_e),)
             for r_start, block, c in blocks:
                 rr, cc = np.meshgrid(r_start + np.arange(len(block)), c, indexing="ij")
                 rows.append(rr.ravel())

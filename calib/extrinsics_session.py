@@ -330,6 +330,57 @@ def weakest_direction(covariance: np.ndarray) -> dict:
     return out
 
 
+REFLECTIVITY_NOT_USED = ("not used: the board's print is not located in the LiDAR's reflectivity (not built; "
+                         "our simulator shades each 0.1 m mesh triangle by the print at its centre, so it renders no "
+                         "pattern that such a constraint could be tested on)")
+
+
+def constraints_report(cam: CameraModel, views: list[BoardView], res: ExtrinsicResult, cfg: ExtrinsicsConfig) -> dict:
+    """JSON keys of the constraints a board-view solve used and what each moved: `n_plane_views`,
+    `n_plane_points`, `n_edge_crossings`, `edges` and `reflectivity_pattern` ("used" or "not used: why"); when
+    edges were used, the planes-only solve is run too, and `edges_moved_rotation_deg`, `edges_moved_translation_mm`
+    (planes + edges against planes only) and `sigma_weakest_planes_only_m` (against `sigma_weakest_m`) say what
+    the edges changed."""
+    from limrsf.transforms import rotation_angle_deg
+
+    out = {"n_plane_views": 0 if res.planes is None else len(views) - len(res.rejected_views),
+           "n_plane_points": 0 if res.planes is None else res.planes.n_points,
+           "n_edge_crossings": res.n_edges, "reflectivity_pattern": REFLECTIVITY_NOT_USED}
+    if res.n_edges:
+        out["edges"] = "used"
+        try:
+            planes = solve_board_views(cam, views, cfg, use_edges=False)
+        except CalibrationError as exc:  # ill-conditioned without the edges
+            out["planes_only"] = f"not solvable: {exc.message}"
+            return out
+        out.update(edges_moved_rotation_deg=rotation_angle_deg(res.T_camera_lidar, planes.T_camera_lidar),
+                   edges_moved_translation_mm=1000.0 * float(np.linalg.norm(res.T_camera_lidar[:3, 3]
+                                                                          - planes.T_camera_lidar[:3, 3])),
+                   sigma_weakest_planes_only_m=weakest_direction(planes.uncertainty.covariance)["sigma_weakest_m"])
+    elif res.planes is None:
+        out["edges"] = "not used: extrinsics.plane_refinement = false (edges are part of the joint refinement)"
+    elif not cfg.use_edges:
+        out["edges"] = "not used: extrinsics.use_edges = false"
+    else:
+        out["edges"] = ("not used: no LiDAR ring was seen leaving a board (clouds without rings, or every ring end "
+                        "near a board corner, beside a dropout or an occluder)")
+    return out
+
+
+def _constraint_line(r: dict) -> str:
+    """The summary line of `constraints_report`'s keys."""
+    line = f"  constraints: planes {r['n_plane_views']} views / {r['n_plane_points']} returns; edges "
+    if "planes_only" in r:
+        line += f"{r['n_edge_crossings']} crossings (planes only {r['planes_only']})"
+    elif r["edges"] == "used":
+        line += (f"{r['n_edge_crossings']} crossings (moved the result {r['edges_moved_rotation_deg']:.4f} deg / "
+                 f"{r['edges_moved_translation_mm']:.2f} mm; weakest 1-sigma {1000 * r['sigma_weakest_planes_only_m']:.2f}"
+                 f" mm with planes only)")
+    else:
+        line += r["edges"]
+    return line + "; reflectivity pattern " + r["reflectivity_pattern"].split(" (")[0]
+
+
 class ExtrinsicsReport(dict):
     """The JSON report of `run_extrinsics` (flat keys, design.md), and its human summary."""
 
@@ -343,6 +394,8 @@ class ExtrinsicsReport(dict):
             d = self["weakest_direction"]
             lines.append(f"  weakest direction ({d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}): 1-sigma "
                          f"{1000 * self['sigma_weakest_m']:.2f} mm")
+        if "edges" in self:
+            lines.append(_constraint_line(self))
         lines += [f"  warning: {w}" for w in self.get("warnings", ())]
         if "views_used" in self:
             guided = len(self["views_found_by_prediction"])
@@ -396,6 +449,7 @@ def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_
                       views_skipped=sv.skipped, views_found_by_prediction=sv.guided,
                       lidar_frames_used=sv.lidar_frames_used, view_images=sv.used)
         report.update(_view_counts(res, sv))
+        constraints = constraints_report(cam, sv.views, res, cfg.extrinsics)
         if sv.first is not None:
             image_name, lframes = sv.first
             ov = overlay_image(sv.load_image(image_name), lframes[0].points(), res.T_camera_lidar, cam)
@@ -409,6 +463,8 @@ def run_extrinsics(camera_yaml: str | Path, out: str | Path, cfg: Config, pairs_
     counts = {k: report[k] for k in ("rejected_views", "rejected_why") if k in report}
     report.update(res.report())
     report.update(weakest_direction(res.uncertainty.covariance))
+    if pairs_csv is None:
+        report.update(constraints)
     report.update(counts)  # the views' names and reasons, not the solver's indices
     report.update(ros_snippets(res.T_camera_lidar))
     report["extrinsics"] = str(out)

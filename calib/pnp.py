@@ -88,6 +88,7 @@ class ExtrinsicResult:
     planes: PlaneFit | None = None
     T_initial: np.ndarray | None = None  # the PnP start, before the joint refinement
     rejected_views: list[int] = field(default_factory=list)  # board views left out as disagreeing with the rest
+    n_edges: int = 0  # board-edge crossings in the joint solve (calib.board_edges), inliers
 
     def report(self) -> dict:
         """The flat keys of `calib extrinsics --json` (design.md)."""
@@ -102,6 +103,7 @@ class ExtrinsicResult:
             "method": self.method, "per_view_rms_px": self.image.per_view_rms_px,
             "plane_rms_m": None if self.planes is None else self.planes.rms_m,
             "n_plane_points": 0 if self.planes is None else self.planes.n_points,
+            "n_edge_crossings": self.n_edges,
             "rejected_views": self.rejected_views,
         }
 

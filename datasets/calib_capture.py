@@ -79,12 +79,15 @@ def sample_board_poses(
     n: int,
     rng: np.random.Generator,
     distance_m: tuple[float, float] = (0.9, 2.6),
-    max_tilt_deg: float = 35.0,
+    max_tilt_deg: float | tuple[float, float] = 35.0,
     margin_px: float = 25.0,
     max_tries: int = 20000,
 ) -> list[np.ndarray]:
     """`n` poses T_camera_board: the whole board inside the image, clear of the room and not hidden by it.
 
+    `max_tilt_deg` bounds the board's tilt about the camera's x (up/down) and y (left/right) axes, one limit for
+    both or a pair: (1, 15) gives boards tilted alike, all facing the rig and turned a little left or right, as
+    users often hold them. The roll about the board's normal is within 20 degrees either way.
     With `room` None the board floats in empty space (no collision or occlusion checks).
     """
     import open3d as o3d
@@ -106,7 +109,8 @@ def sample_board_poses(
         depth = rng.uniform(*distance_m)
         u, v = rng.uniform(0, cam.width), rng.uniform(0, cam.height)
         ray = np.append(cam.undistort_points(np.array([[u, v]]))[0], 1.0)
-        R = euler_deg(*rng.uniform(-max_tilt_deg, max_tilt_deg, 2), rng.uniform(-20, 20))
+        tilt = np.broadcast_to(np.asarray(max_tilt_deg, float), (2,))
+        R = euler_deg(*rng.uniform(-tilt, tilt, 2), rng.uniform(-20, 20))
         T = make_transform(R, ray * depth - R @ centre)
         uv, front = cam.project(apply(T, spec.outer_corners()))
         if not front.all() or np.any(uv < margin_px) or np.any(uv[:, 0] > cam.width - margin_px) or np.any(uv[:, 1] > cam.height - margin_px):
@@ -314,7 +318,7 @@ def extrinsics_capture(
     seed: int,
     lidar_cfg,
     distance_m: tuple[float, float] = (0.8, 2.2),
-    max_tilt_deg: float = 40.0,
+    max_tilt_deg: float | tuple[float, float] = 40.0,
     frames_per_view: int = 1,
 ) -> ExtrinsicsCapture:
     """Board poses around the rig standing at `T_map_lidar`, with the LiDAR frame of each (no images rendered:

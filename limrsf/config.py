@@ -297,6 +297,7 @@ class ExtrinsicsConfig(_Section):
     min_sigma_px: Positive = 0.05  # floor of the estimated pixel noise
     min_sigma_m: Positive = 0.002  # floor of the estimated LiDAR range noise
     plane_refinement: bool = True  # refine jointly with point-to-plane residuals of the board returns
+    use_edges: bool = True  # ... and with where each LiDAR ring leaves the board against its outline (calib.board_edges)
     min_views: Count = 3
     view_outlier_deg: Annotated[float, Range(0.0, 180.0, lo_open=True)] = 3.0  # a board view whose own rough extrinsic is further off the consensus is dropped
     view_outlier_m: Positive = 0.10

@@ -166,7 +166,57 @@ def test_views_folder_calibrates_to_the_truth(os0_views: Path, tmp_path: Path):
     assert rot <= 0.05 and trans <= 0.003
     assert rep["n_views"] == 16 and rep["n_views_used"] == 16 and rep["rejected_views"] == []
     assert len(rep["pairs"]) == 16 and rep["unpaired"] == []
+    # The constraints it used, and what the edges moved (the planes-only solve beside it).
+    from limrsf.calib.extrinsics_session import ExtrinsicsReport
+
+    assert rep["n_plane_views"] == 16 and rep["n_plane_points"] > 0 and rep["edges"] == "used"
+    assert rep["n_edge_crossings"] >= 16 and rep["reflectivity_pattern"].startswith("not used: ")
+    assert 0 < rep["edges_moved_translation_mm"] < 3 and rep["edges_moved_rotation_deg"] < 0.05
+    assert rep["sigma_weakest_planes_only_m"] > rep["sigma_weakest_m"]
+    line = next(x for x in ExtrinsicsReport(rep).summary_lines() if x.startswith("  constraints:"))
+    assert f"edges {rep['n_edge_crossings']} crossings" in line and "reflectivity pattern not used" in line
     assert all(Path(c).name == Path(i).stem + "_full.pcd" for i, c in rep["pairs"].items())
+
+
+def test_views_bag_calibrates_as_the_folder_it_was_written_from(os0_views: Path, tmp_path: Path):
+    """`calib extrinsics --views BAG`: a ROS1 bag written with rosbags from the first 8 poses of an exported views
+    folder, as a camera streaming while the board is held still: each pose's image at 10 Hz for half a second
+    (rgb8 Images), its cloud as an organised PointCloud2 in the middle, poses 2 s apart. The held-still stretches
+    are the 8 poses, and the extrinsic is the folder's (same images, same returns)."""
+    from limrsf.drivers.bag import write_bag
+    from limrsf.frames import CameraFrame
+    from limrsf.session import read_image
+
+    folder = _copy_views(os0_views, tmp_path / "views8", 8)
+    pairs = find_view_files(folder).pairs
+    period, held = 100_000_000, 5
+
+    def camera():
+        for k, (img, _) in enumerate(pairs):
+            image = read_image(img)
+            for j in range(held):
+                t = (k + 1) * 2_000_000_000 + j * period
+                yield CameraFrame(held * k + j, image, t, t, 0.0, 0.0)
+
+    lidar = [read_cloud(c, k, (k + 1) * 2_000_000_000 + 2 * period)[0] for k, (_, c) in enumerate(pairs)]
+    written = write_bag(tmp_path / "views.bag", lidar, camera(), fmt="ros1")
+    assert (written.lidar, written.camera) == (8, 8 * held)
+    reps = {}
+    for name, src in (("bag", tmp_path / "views.bag"), ("folder", folder)):
+        r = _cli("calib", "extrinsics", "--camera", str(os0_views / "gt" / "camera.yaml"), "--views", str(src),
+                 "--board", BIG_BOARD, "--out", str(tmp_path / f"{name}.yaml"), "--json", str(tmp_path / f"{name}.json"),
+                 cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        reps[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    bag, ref = reps["bag"], reps["folder"]
+    T_bag, T_ref = read_extrinsics_yaml(tmp_path / "bag.yaml"), read_extrinsics_yaml(tmp_path / "folder.yaml")
+    print(f"bag against folder: {rotation_angle_deg(T_bag, T_ref):.2e} deg, "
+          f"{np.linalg.norm(T_bag[:3, 3] - T_ref[:3, 3]):.2e} m; truth {errors(os0_views, tmp_path / 'bag.yaml')}")
+    assert bag["n_views"] == bag["n_views_used"] == ref["n_views_used"] == 8 and bag["rejected_views"] == []
+    assert bag["n_plane_points"] == ref["n_plane_points"] and bag["n_edge_crossings"] == ref["n_edge_crossings"]
+    # The same returns and images; the grey images the corners are found in are made differently (a file read as
+    # grey, a bag's RGB converted), measured 1.2e-4 deg and 2.4e-6 m apart: under 1 % of the reported 1-sigma.
+    assert rotation_angle_deg(T_bag, T_ref) < 5e-4 and np.linalg.norm(T_bag[:3, 3] - T_ref[:3, 3]) < 2e-5
 
 
 # ---- bad input at the CLI ---------------------------------------------------------------------------------------
@@ -284,8 +334,9 @@ def test_weakest_direction_of_a_covariance():
 
 
 def test_boards_tilted_alike_leave_a_weak_direction_and_say_so():
-    """Boards all facing the rig (tilts within 2 degrees) against boards tilted up to 40 degrees, same seed: the
-    reported weakest direction's sigma is several times larger, and the error along it stays within 3 sigma."""
+    """Boards all facing the rig (tilts within 2 degrees) against boards tilted up to 40 degrees, same seed, board
+    planes only (the edges that fix it are tests/test_calib_edges.py's): the reported weakest direction's sigma is
+    several times larger, and the error along it stays within 3 sigma."""
     from limrsf.boards import parse_board
     from limrsf.calib.board_planes import solve_board_views
     from limrsf.calib.extrinsics_session import board_views, weakest_direction
@@ -303,7 +354,7 @@ def test_boards_tilted_alike_leave_a_weak_direction_and_say_so():
         cap = extrinsics_capture(room.scene, spec, cam, T_true, calibration_rig_pose(room, cfg), 10, 106, cfg.lidar,
                                  distance_m=(1.2, 3.0), max_tilt_deg=tilt)
         views = board_views(cap.view_captures(0.3, np.random.default_rng(106)), cam, cap.meta, cfg.extrinsics).views
-        r = solve_board_views(cam, views, cfg.extrinsics)
+        r = solve_board_views(cam, views, cfg.extrinsics, use_edges=False)
         w = weakest_direction(r.uncertainty.covariance)
         err = float(abs((r.T_camera_lidar[:3, 3] - T_true[:3, 3]) @ w["weakest_direction"]))
         out[tilt] = (w["sigma_weakest_m"], err, w["weakest_direction"])
