@@ -325,9 +325,12 @@ class BackgroundServer:
         return self.session.call(lambda: self.session.publish(mesh, stamp_ns))
 
     def publish_string(self, topic: str, text: str) -> None:
-        """`text` on the side topic `topic` (std_msgs/String), e.g. the live loop's blind regions."""
+        """`text` on the side topic `topic` (std_msgs/String), e.g. the live loop's blind regions; to the WebXR
+        viewer's browsers too."""
         async def send() -> None:
             self.session.tcp.publish_string(topic, text)
+            if self.session.web is not None:
+                self.session.web.publish_text(topic, text)
 
         self.session.call(send)
 

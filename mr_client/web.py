@@ -5,7 +5,9 @@ WebSocket, on one port (`websockets` answers the plain HTTP requests too).
     GET /mesh.glb         the latest GLB      GET /ws                 WebSocket: the mesh, then every new version
 
 On the socket the server sends {"type": "config", "alpha": ..} (text) once, then per version {"type": "mesh",
-"version": N, "stamp_ns": .., "vertices": .., "triangles": .., "bytes": ..} (text) and the GLB (binary). Each
+"version": N, "stamp_ns": .., "vertices": .., "triangles": .., "bytes": ..} (text) and the GLB (binary), and
+{"type": "text", "topic": T, "data": ..} (text) for each side topic's newest string (the live loop's blind regions:
+`limrsf.live`), a new browser getting the newest of each. Each
 browser has its own outbox holding only the newest version, so a slow headset on Wi-Fi never delays the others.
 With a token, /mesh.glb and /ws need `?token=TOKEN`; a WebSocket from a page of another origin is refused either
 way, so that no web page the user visits can read the mesh from a viewer on localhost.
@@ -83,6 +85,7 @@ class WebViewer:
         self.glb: bytes | None = None
         self.header: str | None = None
         self.version = 0
+        self.texts: dict[str, str] = {}  # side topic -> its newest "text" message
         self.browsers: set[Outbox] = set()
         self.sent = 0  # GLBs handed to browsers' outboxes
         self._server = None
@@ -106,6 +109,12 @@ class WebViewer:
         self.header = json.dumps({"type": "mesh", "version": version, "bytes": len(glb), **info})
         for box in list(self.browsers):
             self._offer(box)
+
+    def publish_text(self, topic: str, text: str) -> None:
+        """The newest `text` of the side topic `topic` to every browser (and to each that connects later)."""
+        self.texts[topic] = json.dumps({"type": "text", "topic": topic, "data": text})
+        for box in list(self.browsers):
+            box.put(self.texts[topic], 0, key=f"text:{topic}")
 
     def _offer(self, box: Outbox) -> None:
         if self.glb is not None:
@@ -152,6 +161,8 @@ class WebViewer:
         box = Outbox("latest")
         box.put(json.dumps({"type": "config", "alpha": self.alpha}), 0)
         self._offer(box)
+        for topic, frame in self.texts.items():
+            box.put(frame, 0, key=f"text:{topic}")
         self.browsers.add(box)
         drain = asyncio.create_task(self._ignore_incoming(ws, box))
         try:

@@ -172,3 +172,43 @@ def test_viewers_beyond_max_clients_are_refused(tmp_path):
                     second.recv(timeout=10)
                 assert e.value.rcvd.code == 1013
             assert json.loads(first.recv(timeout=10))["type"] == "mesh"  # the first one is served on
+
+
+@pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium (make setup installs it)")
+def test_viewer_lists_and_marks_the_live_blind_regions(tmp_path):
+    """The live loop's blind regions (a JSON string on a side topic) reach the page: listed in words under the
+    status line and marked at their centroids (map Z-up -> glTF Y-up, in the mesh's holder); a newer message
+    replaces them, and a browser that connects later gets the newest."""
+    from playwright.sync_api import sync_playwright
+
+    mesh = write_grid_mesh(tmp_path / "mesh_simplified.ply", 40, seed=2)
+    regions = [{"area_m2": 1.25, "vertices": 40, "centroid_map": [1.0, 2.0, 0.5], "offset_lidar": [-2.0, 1.0, -0.5],
+                "distance_m": 2.2, "extent_m": 1.1, "text": "2.2 m behind you, left, low"},
+               {"area_m2": 0.3, "vertices": 9, "centroid_map": [-1.0, 0.0, 1.5], "offset_lidar": [1.0, 0.0, 0.5],
+                "distance_m": 1.0, "extent_m": 0.5, "text": "1.0 m ahead of you, level"}]
+    topic = Config().live.blind_regions_topic
+    with BackgroundServer(mesh, _cfg(), {"host": "127.0.0.1", "port": 0, "web_port": 0}) as srv:
+        srv.publish_string(topic, json.dumps({"stamp_ns": 1, "version": 1, "regions": regions}))
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM,
+                                         args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+            try:
+                page = browser.new_page(viewport={"width": 480, "height": 360})
+                problems = []
+                page.on("pageerror", lambda e: problems.append(str(e)))
+                page.goto(srv.info.web_url)  # connects after the regions were published: gets the newest
+                _poll(page, "window.limrsfViewer && window.limrsfViewer.regions.length == 2")
+                items = page.locator("#regions li").all_inner_texts()
+                markers = page.evaluate("window.limrsfViewer.markers")
+                srv.publish_string(topic, json.dumps({"stamp_ns": 2, "version": 2, "regions": regions[1:]}))
+                _poll(page, "window.limrsfViewer.regions.length == 1")
+                after = page.locator("#regions li").all_inner_texts()
+                srv.publish_string("/other/topic", "plain words, no JSON")
+                time.sleep(0.5)
+                still = page.evaluate("window.limrsfViewer.regions.length")
+            finally:
+                browser.close()
+    assert problems == []
+    assert items == ["2.2 m behind you, left, low (1.3 m²)", "1.0 m ahead of you, level (0.3 m²)"]
+    assert markers == [[1.0, 0.5, -2.0], [-1.0, 1.5, 0.0]]  # (x, y, z) map -> (x, z, -y) glTF
+    assert after == ["1.0 m ahead of you, level (0.3 m²)"] and still == 1

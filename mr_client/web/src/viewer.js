@@ -2,7 +2,9 @@
 // highlight, grabbed, moved and rotated in an XR session (immersive-ar, else immersive-vr).
 //
 // Wire format (mr_client/web.py): after the socket opens the server sends {"type": "config", ...} (text), then for
-// every mesh version {"type": "mesh", "version": N, ...} (text) followed by the GLB itself (binary).
+// every mesh version {"type": "mesh", "version": N, ...} (text) followed by the GLB itself (binary), and the newest
+// string of each side topic as {"type": "text", "topic": T, "data": ...}: the live loop's blind regions (JSON with
+// "regions", limrsf.live.guidance) are listed under the status line and marked in the scene.
 // Bundled with three.js into ../viewer.bundle.js at build time (README.md): nothing is fetched from a CDN.
 
 import * as THREE from 'three';
@@ -11,7 +13,8 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { XRButton } from 'three/addons/webxr/XRButton.js';
 
 // What the page has received, for people (the status line) and for tests (window.limrsfViewer).
-const state = { status: 'starting', meshes: 0, version: -1, vertices: 0, triangles: 0, errors: [], config: null };
+const state = { status: 'starting', meshes: 0, version: -1, vertices: 0, triangles: 0, errors: [], config: null,
+	regions: [], markers: [] };
 window.limrsfViewer = state;
 
 const token = new URLSearchParams(location.search).get('token') || '';
@@ -155,6 +158,47 @@ function onGlb(buffer) {
 	}, (err) => reportError(`cannot read the mesh (GLB): ${err.message || err}`));
 }
 
+// Blind regions: one line each ("2.3 m behind you, left, low (1.2 m²)") and a red marker at each centroid, in the
+// holder with the mesh (map frame Z-up -> glTF Y-up: (x, y, z) -> (x, z, -y), as the GLB's vertices), so that
+// moving the hologram moves them along.
+const regionList = document.getElementById('regions');
+const markers = new THREE.Group();
+holder.add(markers);
+const markerMaterial = new THREE.MeshBasicMaterial({ color: 0xff2020, transparent: true, opacity: 0.8 });
+
+function showRegions(regions) {
+	state.regions = regions;
+	if (regionList) {
+		regionList.replaceChildren(...regions.map((r) => {
+			const li = document.createElement('li');
+			li.textContent = `${r.text} (${r.area_m2.toFixed(1)} m²)`;
+			return li;
+		}));
+	}
+	for (const m of [...markers.children]) {
+		markers.remove(m);
+		m.geometry.dispose();
+	}
+	for (const r of regions) {
+		const [x, y, z] = r.centroid_map;
+		const radius = Math.min(Math.max(Math.sqrt(r.area_m2) / 4, 0.05), 0.5);
+		const marker = new THREE.Mesh(new THREE.SphereGeometry(radius, 16, 12), markerMaterial);
+		marker.position.set(x, z, -y);
+		markers.add(marker);
+	}
+	state.markers = markers.children.map((m) => m.position.toArray()); // glTF frame, for tests
+}
+
+function onText(msg) {
+	let data;
+	try {
+		data = JSON.parse(msg.data);
+	} catch {
+		return; // a side topic of plain text: nothing to show
+	}
+	if (data && Array.isArray(data.regions)) showRegions(data.regions);
+}
+
 function connect() {
 	const scheme = location.protocol === 'https:' ? 'wss' : 'ws';
 	const ws = new WebSocket(`${scheme}://${location.host}/ws${token ? `?token=${encodeURIComponent(token)}` : ''}`);
@@ -171,6 +215,8 @@ function connect() {
 			setStatus('waiting for a mesh');
 		} else if (msg.type === 'mesh') {
 			pending = msg;
+		} else if (msg.type === 'text') {
+			onText(msg);
 		}
 	};
 	// A server restart or a dropped Wi-Fi link: try again every 2 s, keeping the mesh on screen meanwhile.
