@@ -178,16 +178,17 @@ def _connect(address: str):
 def _submit(client, jobs: list[SessionJob], cfg: Config):
     """Every job's chain as futures: (the finish future of each job, every other future)."""
     finals, others = [], []
-    cfg_f = client.scatter(cfg, broadcast=True)  # one copy per worker, not one per task
+    # The configuration (a few kB) goes with every task rather than scattered once: scattered data is not
+    # recomputable, so a cluster that lost every worker holding it could not finish.
     for job in jobs:
         key = f"{job.name}-{time.time_ns()}"  # unique per run: a re-run is never served an old result
-        checked = client.submit(check, job, cfg_f, key=f"check-{key}", retries=RETRIES, pure=False)
+        checked = client.submit(check, job, cfg, key=f"check-{key}", retries=RETRIES, pure=False)
         done: dict[str, Any] = {}
         for name in job.stages:
             deps = [done[d] for d in DEPENDS[name] if d in done]
-            done[name] = client.submit(stage, name, job, cfg_f, checked, *deps, key=f"{name}-{key}",
+            done[name] = client.submit(stage, name, job, cfg, checked, *deps, key=f"{name}-{key}",
                                        retries=RETRIES, pure=False)
-        finals.append(client.submit(finish, job, cfg_f, checked, *done.values(), key=f"finish-{key}",
+        finals.append(client.submit(finish, job, cfg, checked, *done.values(), key=f"finish-{key}",
                                     retries=RETRIES, pure=False))
         others += [checked, *done.values()]
     return finals, others
