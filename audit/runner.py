@@ -145,9 +145,11 @@ def _run_dask(jobs: list[SessionJob], cfg: Config, scheduler: str | None, worker
     else:
         n = workers or os.cpu_count() or 1
         # Loopback only, no dashboard (it would need bokeh and a port): the cluster lives as long as this call.
+        # Its own logs are silenced: on a busy machine closing it can log a worker's missed heartbeat with a
+        # traceback, and what went wrong in a task is in audit.json.
         try:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
         except (OSError, RuntimeError) as exc:
             raise AuditError(f"cannot start a local Dask cluster of {n} workers: {' '.join(str(exc).split())}") from exc
         client = Client(cluster)

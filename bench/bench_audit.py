@@ -57,7 +57,7 @@ def task_cost_ms(n_tasks: int = 2000) -> float:
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         client.gather(client.map(int, range(50), pure=False))  # warm up
         t = time.monotonic()
         client.gather(client.map(int, range(n_tasks), pure=False))
