@@ -108,28 +108,51 @@ def odometry_trajectory(frames: Callable[[], Iterable[LidarFrame]], cfg: FusionC
 
 
 class GuardedOdometry:
-    """Frame-by-frame KISS-ICP that notices when it loses track: a step faster than a carried rig can move
-    (`max_speed_m_s`, `max_turn_deg_s`, over the time between the two frames) is a jump, not motion.
+    """Frame-by-frame KISS-ICP for the live loop: refined as it goes, and noticing when it loses track.
 
-    On a jump kiss-icp is restarted from that frame (its local map holds the bad registration) and the new chain
-    of poses is put where the motion before the jump leads (constant velocity over the gap): the map built so far
-    stays consistent. The jumped frame's own pose is that guess, so it is marked and not to be mapped.
-    `step(frame)` -> (stamp_ns, T_map_lidar, jumped) or None (an empty or repeated frame).
+    Refined online (`refine`): the batch refines by deskewing every frame with the previous pass's trajectory
+    (`kiss_refine_passes`); a frame's deskew needs only the poses at its two ends, so a second kiss-icp follows
+    the first one frame behind nothing: each frame is registered once with kiss-icp's constant-velocity deskew (for
+    its end pose), then again deskewed between the first chain's poses at its start and end. On the synthetic
+    walk that takes the trajectory error from 5.1 to 4.3 cm (batch, two passes: 4.1).
+
+    A step faster than a carried rig can move (`max_speed_m_s`, `max_turn_deg_s`, over the time between the two
+    frames) is a jump, not motion. On a jump kiss-icp is restarted from that frame (its local map holds the bad
+    registration) and the new chain of poses is put where the motion before the jump leads (constant velocity
+    over the gap): the map built so far stays consistent. The jumped frame's own pose is that guess, so it is
+    marked and not to be mapped. `step(frame)` -> (stamp_ns, T_map_lidar, jumped) or None (an empty or repeated
+    frame).
     """
 
-    def __init__(self, cfg: FusionConfig, max_speed_m_s: float, max_turn_deg_s: float) -> None:
-        self.cfg, self.max_speed_m_s, self.max_turn_deg_s = cfg, max_speed_m_s, max_turn_deg_s
-        self.odo = Odometry(cfg)
+    def __init__(self, cfg: FusionConfig, max_speed_m_s: float, max_turn_deg_s: float, refine: bool = True) -> None:
+        self.cfg, self.max_speed_m_s, self.max_turn_deg_s, self.refine = cfg, max_speed_m_s, max_turn_deg_s, refine
+        self._restart()
         self.correction = np.eye(4)  # T_map_odom of the current kiss-icp chain
         self.stamps: list[int] = []
         self.poses: list[np.ndarray] = []  # T_map_lidar
         self.jumps: list[dict] = []  # stamp_ns, step_m, turn_deg of each jump
         self._first_start: int | None = None  # the first frame's earliest return
 
+    def _restart(self) -> None:
+        self.first = Odometry(self.cfg) if self.refine else None  # kiss-icp's own deskew: each frame's end pose
+        # The chain whose poses are used; refined, it deskews by the first chain (a placeholder until it has two
+        # poses: a deskew trajectory that does not cover the frame leaves it as it is).
+        self.odo = Odometry(self.cfg, deskew_with=Trajectory(np.zeros(1, np.int64), np.eye(4)[None])
+                            if self.refine else None)
+
+    def _register(self, frame: LidarFrame) -> tuple[int, np.ndarray] | None:
+        if self.first is None:
+            return self.odo.step(frame)
+        if self.first.step(frame) is None:
+            return None
+        k = min(len(self.first.poses), 3)
+        self.odo.deskew_with = Trajectory(np.asarray(self.first.stamps[-k:], np.int64), np.stack(self.first.poses[-k:]))
+        return self.odo.step(frame)
+
     def step(self, frame: LidarFrame) -> tuple[int, np.ndarray, bool] | None:
         from limrsf.transforms import invert, rotation_angle_deg
 
-        got = self.odo.step(frame)
+        got = self._register(frame)
         if got is None:
             return None
         stamp, raw = got
@@ -145,8 +168,8 @@ class GuardedOdometry:
                 jumped = True
                 self.jumps.append({"stamp_ns": int(stamp), "step_m": step_m, "turn_deg": turn, "dt_s": dt})
                 pose = self._predicted(stamp)
-                self.odo = Odometry(self.cfg)
-                self.odo.step(frame)  # the restarted chain's origin: this frame at the identity
+                self._restart()
+                self._register(frame)  # the restarted chain's origin: this frame at the identity
                 self.correction = pose @ invert(np.asarray(self.odo.poses[-1]))
         self.stamps.append(int(stamp))
         self.poses.append(pose)

@@ -488,11 +488,16 @@ class LiveConfig(_Section):
     """`limrsf live`: the map meshed, highlighted and served while scanning (fusion, mesh and serve sections apply)."""
 
     update_period_s: Positive = 2.0  # a new mesh this often at most (one at a time: a slower mesh delays the next)
+    # Poisson's finest cell for the versions made while scanning (0: mesh.fast_cell_m). The headset's 10,000
+    # vertices are ~10 cm triangles over a room, so a finer grid is not seen there; it takes a third of the time,
+    # at 0.03 less blind-spot F1 on the tuning rooms. The last version (at the stop) uses the mesh section's.
+    fast_cell_m: NonNegative = 0.12
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
     blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions
     min_region_m2: NonNegative = 0.05  # blind regions smaller than this are not reported
     status_interval_s: Positive = 1.0  # status line refresh
+    refine_odometry: bool = True  # a second kiss-icp deskews each frame by the first's poses (fusion.odometry.GuardedOdometry)
     # A pose step faster than a carried rig moves is odometry losing track: warned, kiss-icp restarted, frame unmapped
     max_speed_m_s: Positive = 3.0  # a brisk walk is 1.5 m/s
     max_turn_deg_s: Positive = 360.0  # a fast pan of a handheld rig is about 180 deg/s

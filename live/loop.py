@@ -128,8 +128,9 @@ class LiveLoop:
         # A live camera is a stream: its newest frames are kept to pair LiDAR frames with (a recording has them all).
         self.camera = CameraBuffer(inputs.source.camera_frames, self.live.camera_frames_kept) \
             if inputs.source.kind == "live" else None
-        # plain kiss-icp (one pass, its own deskew), restarted where it loses track
-        self.odo = GuardedOdometry(cfg.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s)
+        # kiss-icp refined online, restarted where it loses track
+        self.odo = GuardedOdometry(cfg.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
+                                   self.live.refine_odometry)
         self.builder = None
         self.serve_options, self.on_serving = serve_options, on_serving
         self.server = None
@@ -237,7 +238,16 @@ class LiveLoop:
                 return
             self.updates.append(self._published(self._job_snapshot, done))
 
-    def _submit(self) -> None:
+    def _version_cfg(self, final: bool) -> Config:
+        """The configuration a version is meshed with: the live section's coarser Poisson cell for the versions
+        made while scanning (`live.fast_cell_m`), the mesh section's own for the final one."""
+        from dataclasses import replace
+
+        if final or self.live.fast_cell_m in (0.0, self.cfg.mesh.fast_cell_m):
+            return self.cfg
+        return replace(self.cfg, mesh=replace(self.cfg.mesh, fast_cell_m=self.live.fast_cell_m))
+
+    def _submit(self, final: bool = False) -> None:
         from limrsf.ply import write_ply
 
         snap = self._job_snapshot = self._snapshot()
@@ -245,8 +255,8 @@ class LiveLoop:
         folder.mkdir(parents=True, exist_ok=True)
         cloud = folder / "map.ply"
         write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
-        self._job = self.mesher.submit(MeshJob(snap.version, cloud, folder, self.cfg, snap.trajectory, snap.pose,
-                                               self.live.blind_regions, self.live.min_region_m2))
+        self._job = self.mesher.submit(MeshJob(snap.version, cloud, folder, self._version_cfg(final), snap.trajectory,
+                                               snap.pose, self.live.blind_regions, self.live.min_region_m2))
         self._last_submit = time.monotonic()
 
     def _maybe_update(self) -> None:
@@ -308,8 +318,8 @@ class LiveLoop:
                 self._collect(wait=True)  # after a stop signal, the mesh being made is the last one
                 if stop.is_set():
                     reason = stop.reason
-                elif self._pending and self.builder is not None:
-                    self._submit()  # the last frames into a last mesh
+                elif self.builder is not None and (self._pending or self._version_cfg(False) is not self.cfg):
+                    self._submit(final=True)  # the whole map, with the mesh section's settings, as the last version
                     self._collect(wait=True)
         finally:
             self.feed.stop()

@@ -126,15 +126,16 @@ def _blind_f1(test: Mesh, reference: Mesh) -> float:
 
 
 def test_final_blind_set_agrees_with_the_batch_pipeline(live_run, small_session, tmp_path):
-    """Batch on the same data with the same (plain, one-pass) odometry: `limrsf colorize --odometry` with
-    fusion.kiss_refine_passes=0, then `limrsf mesh`, same config. Measured F1 1.000 both ways (the live loop maps
-    each frame with the poses bracketing it, as the batch does); with the batch's default two refinement passes
-    F1 is 0.77 on this session (kiss-icp's refinement, not the meshing: see bench/bench_live.py)."""
+    """Batch on the same data with the same odometry: `limrsf colorize --odometry` with one refinement pass
+    (fusion.kiss_refine_passes=1: what the loop's online refinement computes, frame by frame), then `limrsf
+    mesh`, same config. Measured F1 1.000 both ways (the live loop maps each frame with the poses bracketing it,
+    as the batch does). Against the batch's default two passes the live set scores lower (bench/bench_live.py);
+    against the truth the two are within 0.05 F1 (the next test)."""
     from limrsf.fusion.pipeline import colorize_session
     from limrsf.mesh.pipeline import mesh_cloud
 
     _, out, _, _, _ = live_run
-    cfg = _cfg(fusion={"kiss_refine_passes": 0})
+    cfg = _cfg(fusion={"kiss_refine_passes": 1})
     camera, extrinsics = _gt(small_session)
     colorize_session(small_session, camera, extrinsics, odometry=True, out=tmp_path / "colored.ply", cfg=cfg,
                      show_progress=False)
@@ -279,31 +280,42 @@ class _Edited:
             yield replace(f, xyz=f.xyz @ self.R.T) if k >= self.turn_from else f
 
 
-def test_guarded_odometry_no_false_jumps_and_catches_a_turn(small_session):
-    """On the real walk the guard flags nothing and leaves kiss-icp's poses as they are; a 90-degree turn within
-    one frame is flagged at that frame, and the poses after it go on from where the motion before led."""
+def test_guarded_odometry_no_false_jumps_refines_and_catches_a_turn(small_session):
+    """On the real walk the guard flags nothing: unrefined it leaves kiss-icp's poses as they are, refined online
+    it comes closer to the truth (ATE 5.1 -> 4.3 cm measured; batch's two passes 4.1). A 90-degree turn within one
+    frame is flagged at that frame, and the poses after it go on from where the motion before led."""
     from limrsf.drivers.sources import open_source
+    from limrsf.eval.map_accuracy import absolute_trajectory_error
     from limrsf.fusion.odometry import GuardedOdometry, Odometry
+    from limrsf.trajectory import read_tum
     from limrsf.transforms import rotation_angle_deg
 
     cfg = Config()
+    limits = (cfg.live.max_speed_m_s, cfg.live.max_turn_deg_s)
     frames = list(open_source(small_session).lidar_frames())
-    plain, guarded = Odometry(cfg.fusion), GuardedOdometry(cfg.fusion, cfg.live.max_speed_m_s, cfg.live.max_turn_deg_s)
+    plain, guarded = Odometry(cfg.fusion), GuardedOdometry(cfg.fusion, *limits, refine=False)
+    refined = GuardedOdometry(cfg.fusion, *limits, refine=True)
     for f in frames:
         plain.step(f)
         guarded.step(f)
-    assert guarded.jumps == []
+        refined.step(f)
+    assert guarded.jumps == [] and refined.jumps == []
     np.testing.assert_allclose(guarded.trajectory().poses, plain.trajectory().poses, atol=1e-9)
+    gt = read_tum(small_session / "gt" / "trajectory.tum")
+    ate_plain = absolute_trajectory_error(plain.trajectory(), gt)[0]
+    ate_refined = absolute_trajectory_error(refined.trajectory(), gt)[0]
+    assert ate_refined < 0.93 * ate_plain, (ate_refined, ate_plain)  # measured 0.83
 
     edited = list(_Edited(open_source(small_session), range(0), 30, 90.0).lidar_frames())
-    g = GuardedOdometry(cfg.fusion, cfg.live.max_speed_m_s, cfg.live.max_turn_deg_s)
+    g = GuardedOdometry(cfg.fusion, *limits)
     jumped = [k for k, f in enumerate(edited) if (s := g.step(f)) is not None and s[2]]
     assert jumped == [30], g.jumps
+
     def steps(P):
         return np.array([rotation_angle_deg(P[k], P[k + 1]) for k in range(len(P) - 1)])
 
     # No 90-degree step left in the trajectory: the largest is the walk's own (kiss-icp's first frames turn most).
-    assert steps(g.trajectory().poses).max() <= steps(plain.trajectory().poses).max() + 1.0
+    assert steps(g.trajectory().poses).max() <= steps(refined.trajectory().poses).max() + 1.0
 
 
 def test_silent_lidar_and_lost_track_are_said_and_the_map_kept(small_session, tmp_path):
@@ -371,3 +383,35 @@ def test_live_rig_a_pcap_over_udp_and_the_aravis_fake_camera(small_session, tmp_
     assert r["frames_in"] >= n - 2 and r["frames_dropped"] == 0 and r["frames_mapped"] >= n - 4
     assert r["camera_frames_in"] > 10 and r["frames_colored"] > 0.5 * r["frames_mapped"], r
     assert r["updates"] >= 1 and (tmp_path / "out" / "mesh" / "mesh_simplified.glb").is_file()
+
+
+def test_live_blind_spots_score_against_the_truth_as_the_batch_does(live_run, small_session, tmp_path):
+    """Scored against the session's blind-spot truth (limrsf.eval.blindspot_truth), the live loop's last mesh is
+    within 0.05 F1 of the batch pipeline's as a user runs it (`limrsf colorize --odometry`, kiss-icp with its
+    default refinement passes, then `limrsf mesh`, same mesh configuration). Both maps are in their odometry frame:
+    each is put in the truth's by its trajectory's rigid alignment to the true one (as ATE is taken)."""
+    from limrsf.eval.blindspot_truth import read_blindspot_truth, score_blind_vertices
+    from limrsf.eval.map_accuracy import absolute_trajectory_error
+    from limrsf.fusion.pipeline import colorize_session
+    from limrsf.mesh.pipeline import mesh_cloud
+    from limrsf.trajectory import read_tum
+
+    _, out, _, _, _ = live_run
+    cfg = _cfg()
+    camera, extrinsics = _gt(small_session)
+    colorize_session(small_session, camera, extrinsics, odometry=True, out=tmp_path / "colored.ply", cfg=cfg,
+                     show_progress=False)
+    mesh_cloud(tmp_path / "colored.ply", tmp_path / "mesh", cfg, show_progress=False)
+    truth = read_blindspot_truth(small_session)
+
+    gt = read_tum(small_session / "gt" / "trajectory.tum")
+
+    def score(folder: Path):
+        m = read_mesh_ply(folder / "mesh" / "mesh_simplified.ply")
+        _, T = absolute_trajectory_error(read_tum(folder / "poses.tum"), gt)
+        return score_blind_vertices(m.vertices @ T[:3, :3].T + T[:3, 3], m.properties["blind"] > 0, truth)
+
+    live, batch = score(out), score(tmp_path)
+    print(f"truth F1 live {live.f1:.3f} (P {live.precision:.2f} R {live.recall:.2f}), batch {batch.f1:.3f} "
+          f"(P {batch.precision:.2f} R {batch.recall:.2f})")
+    assert abs(live.f1 - batch.f1) <= 0.05, (live, batch)
