@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SUBPACKAGES = ["drivers", "calib", "fusion", "mesh", "eval", "mr_client", "datasets", "live"]
+SUBPACKAGES = ["drivers", "calib", "fusion", "mesh", "eval", "mr_client", "datasets", "live", "audit"]
 PROBE = (
     "import limrsf, importlib; "
     + "; ".join(f"importlib.import_module('limrsf.{p}')" for p in SUBPACKAGES)
