@@ -469,7 +469,9 @@ def run_live(replay: str | Path | FrameSource | None, camera: str | Path, extrin
         inputs, speed = open_live_inputs(lidar, camera_id, camera, extrinsics, cfg, lidar_meta), None
     else:
         inputs = open_colorize_inputs(replay, camera, extrinsics, None, None)
-        check_colorize_inputs(inputs)  # images of the calibrated size, camera frames present: before any work
+        if len(inputs.source.camera_mid_ns) > 0:
+            check_colorize_inputs(inputs)  # images of the calibrated size: before any work
+    uncoloured = inputs.source.kind != "live" and len(inputs.source.camera_mid_ns) == 0
     out_dir = Path(out) if out is not None else None
     tmp = None
     if out_dir is not None:
@@ -478,6 +480,8 @@ def run_live(replay: str | Path | FrameSource | None, camera: str | Path, extrin
         tmp = tempfile.TemporaryDirectory(prefix="limrsf-live-")
         work = Path(tmp.name)
     loop = LiveLoop(inputs, cfg, work, speed, {} if serve else None, on_serving, show_status)
+    if uncoloured:  # a bare pcap: geometry, coverage and blind spots all the same
+        loop.warnings.append(f"{inputs.source.path} holds no camera frames: the map is not coloured")
     failure = None
     try:
         try:

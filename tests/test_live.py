@@ -415,3 +415,21 @@ def test_live_blind_spots_score_against_the_truth_as_the_batch_does(live_run, sm
     print(f"truth F1 live {live.f1:.3f} (P {live.precision:.2f} R {live.recall:.2f}), batch {batch.f1:.3f} "
           f"(P {batch.precision:.2f} R {batch.recall:.2f})")
     assert abs(live.f1 - batch.f1) <= 0.05, (live, batch)
+
+
+def test_a_bare_pcap_replays_uncoloured(small_session, tmp_path, capsys):
+    """`limrsf live --replay lidar.pcap` (no camera in it): mapped, meshed and its blind spots found, uncoloured,
+    and said so."""
+    from limrsf.cli import main
+
+    camera, extrinsics = _gt(small_session)
+    rc = main(["--quiet", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1000", "live", "--replay",
+               str(small_session / "lidar.pcap"), "--camera-calib", str(camera), "--extrinsics", str(extrinsics),
+               "--speed", "4", "--out", str(tmp_path / "out")])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    r = json.loads((tmp_path / "out" / "live_report.json").read_text())
+    assert r["frames_mapped"] >= 55 and r["frames_colored"] == 0 and r["updates"] >= 1
+    assert any("holds no camera frames" in w for w in r["warnings"]) and "holds no camera frames" in out
+    m = read_mesh_ply(tmp_path / "out" / "mesh" / "mesh_simplified.ply")
+    assert m.n_vertices > 1000 and 0 < (m.properties["blind"] > 0).mean() < 1
