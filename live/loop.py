@@ -1,18 +1,23 @@
-"""`limrsf live --replay`: the map, its blind spots and the headset's mesh updated while the frames come.
+"""`limrsf live`: the map, its blind spots and the headset's mesh updated while the frames come, from the live rig
+(`open_live_inputs`) or a recording replayed on its sensor clock.
 
-Two threads besides the frame reader (`FrameFeed`):
-- the loop (the caller's thread): takes each frame from the bounded queue, registers it (kiss-icp, plain: one
-  pass, `fusion.odometry.Odometry`), then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with
-  the trajectory so far); the voxels' return counts are the coverage map (`point_count` in colored.ply);
+Besides the frame reader (`FrameFeed`) and, for the live rig, the camera reader (`CameraBuffer`):
+- the loop (the caller's thread): takes each frame from the bounded queue, registers it (kiss-icp refined online
+  and guarded against losing track: `fusion.odometry.GuardedOdometry`; a frame after a jump is warned about and
+  not mapped), then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with the trajectory so
+  far); the voxels' return counts are the coverage map (`point_count` in colored.ply). No frame for
+  `live.silent_after_s`: said, and the last mesh stays served;
 - the mesher, a process of its own (`live.mesher`: in this one it starved the mapping): every
   `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh stage (`mesh_cloud`,
-  fast mode, whole map), and the loop publishes the simplified mesh through the `limrsf serve` server with header
-  stamp = the sensor time of the newest LiDAR frame in it; the largest blind regions go to the status line and,
-  as JSON, to `live.blind_regions_topic` (std_msgs/String).
+  fast mode, whole map, Poisson cell `live.fast_cell_m`), and the loop publishes the simplified mesh through the
+  `limrsf serve` server with header stamp = the sensor time of the newest LiDAR frame in it; the largest blind
+  regions go to the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String; the WebXR page
+  lists and marks them).
 
 Latency of a frame: from its release by the sensor (the replay clock) to the publication of the first mesh that
-holds it (to the mesh being ready when not serving). On stop (end of replay, --duration, Ctrl-C) the loop meshes
-what came since the last update (not after Ctrl-C: it waits for the running mesh only) and writes LIVE_OUTPUTS.
+holds it (to the mesh being ready when not serving). On stop (end of replay, --duration, the LiDAR gone) the loop
+meshes the whole map once more with the mesh section's settings as the last version; after Ctrl-C it waits for the
+running mesh only. Then it writes LIVE_OUTPUTS.
 """
 
 from __future__ import annotations
