@@ -22,7 +22,7 @@ from limrsf.board_capture import ViewCapture
 from limrsf.boards import BoardSpec, parse_board
 from limrsf.calib.board_edges import edges_of_board
 from limrsf.calib.board_planes import BoardView, board_pose_in_camera, solve_board_views
-from limrsf.calib.lidar_board import LidarBoard, ScanPattern, find_board_in_frame, find_board_near
+from limrsf.calib.lidar_board import LidarBoard, ScanPattern, find_board_in_frame, find_board_near, incidence_deg
 from limrsf.calib.pnp import ExtrinsicResult
 from limrsf.calib.targets import detect_images
 from limrsf.camera import CameraModel, check_image_size
@@ -59,15 +59,16 @@ def _same_plane(a: LidarBoard, b: LidarBoard, cfg: ExtrinsicsConfig) -> bool:
     return angle <= cfg.hold_angle_tol_deg and offset <= cfg.hold_plane_tol_m
 
 
-def _find_board(f: LidarFrame, meta, spec: BoardSpec, near_m: float | None, guess: np.ndarray | None) -> LidarBoard:
+def _find_board(f: LidarFrame, meta, spec: BoardSpec, near: tuple[float, float] | None,
+                guess: np.ndarray | None) -> LidarBoard:
     """The board in one frame: where `guess` (a T_lidar_board) predicts it, else in the whole frame, first among
-    the candidates at the range the camera sees it at (`near_m`), then among all (a rig whose camera and LiDAR are
-    further apart than `lidar_board.RANGE_GATE_M`)."""
+    the candidates at the range and incidence the camera sees it at (`near`, `camera_sight`), then among all (a
+    rig whose camera and LiDAR are further apart than `lidar_board.RANGE_GATE_M`)."""
     if guess is not None:
         return find_board_near(f.points(), spec, guess, pattern=ScanPattern.of_frame(f, meta))
-    if near_m is not None:
+    if near is not None:
         try:
-            return find_board_in_frame(f, meta, spec, near_m=near_m)
+            return find_board_in_frame(f, meta, spec, near_m=near[0], near_incidence_deg=near[1])
         except CalibrationError:
             pass
     return find_board_in_frame(f, meta, spec)
@@ -75,20 +76,20 @@ def _find_board(f: LidarFrame, meta, spec: BoardSpec, near_m: float | None, gues
 
 def pooled_board_view(spec: BoardSpec, ids: np.ndarray, uv: np.ndarray, frames: list[LidarFrame], meta,
                       cfg: ExtrinsicsConfig = ExtrinsicsConfig(), guess: np.ndarray | None = None,
-                      near_m: float | None = None) -> BoardView | None:
+                      near: tuple[float, float] | None = None) -> BoardView | None:
     """One view: detected corners plus the board returns of the LiDAR frames that saw the board held still.
 
     `frames` are ordered nearest the image first; the nearest frame that shows the board is the reference, and
     every other frame whose board agrees with it (`_same_plane`) adds its returns: the board held still over
     several frames gives several times the returns, which is what pins the plane (and so the rotation) down,
     while frames in which the board was still moving are left out. None when no frame shows the board.
-    With `guess` (a predicted T_lidar_board) the board is looked for only where it is predicted; `near_m` is the
-    camera's range to the board's centre (`_find_board`).
+    With `guess` (a predicted T_lidar_board) the board is looked for only where it is predicted; `near` is the
+    camera's range (m) and incidence (degrees) of the board's centre (`camera_sight`, `_find_board`).
     """
     found, first = [], None
     for f in frames:
         try:
-            found.append(_find_board(f, meta, spec, near_m, guess))
+            found.append(_find_board(f, meta, spec, near, guess))
         except LimrsfError:
             continue
         first = first or f
@@ -111,7 +112,7 @@ def board_views(captures: list[ViewCapture], cam: CameraModel, meta, cfg: Extrin
     out = out if out is not None else SessionViews([])
     pending = []
     for c in captures:
-        view = pooled_board_view(c.spec, c.ids, c.uv, c.frames, meta, cfg, near_m=camera_range_m(cam, c))
+        view = pooled_board_view(c.spec, c.ids, c.uv, c.frames, meta, cfg, near=camera_sight(cam, c))
         if view is None:
             out.skipped[c.name] = "board not found in the LiDAR frames of this image"
             pending.append(c)
@@ -129,14 +130,16 @@ def board_views(captures: list[ViewCapture], cam: CameraModel, meta, cfg: Extrin
     return out
 
 
-def camera_range_m(cam: CameraModel, c: ViewCapture) -> float | None:
-    """The distance from the camera to the centre of the board of a capture (its corners' PnP pose), or None
-    when the pose cannot be solved."""
+def camera_sight(cam: CameraModel, c: ViewCapture) -> tuple[float, float] | None:
+    """Where the camera sees the board of a capture (its corners' PnP pose): the distance (m) to the board's
+    centre and the incidence (degrees) there (`lidar_board.incidence_deg`), which the LiDAR's differ from by no
+    more than the rig's baseline makes; None when the pose cannot be solved."""
     try:
         T_cb = board_pose_in_camera(cam, c.spec.corner_points(), c.ids, c.uv)
     except (CalibrationError, cv2.error):
         return None
-    return float(np.linalg.norm(apply(T_cb, c.spec.board_centre[None])[0]))
+    centre = apply(T_cb, c.spec.board_centre[None])[0]
+    return float(np.linalg.norm(centre)), incidence_deg(T_cb[:3, 2], centre)
 
 
 def _add(out: SessionViews, c: ViewCapture, view: BoardView) -> None:

@@ -2,9 +2,12 @@
 
 The board is found as a planar patch of the board's size. In an organised frame (H x W range image) the image is
 cut at depth jumps into connected segments, and each segment is a candidate: a board held in the air is bounded
-by jumps to what lies behind it. An unorganised cloud (a 1 x N frame from a bag) falls back to peeling RANSAC
-planes off the cloud and clustering each plane's inliers. The candidate whose extent in its plane matches the
-board's outer rectangle wins. The plane is then refined by least
+by jumps to what lies behind it. An unorganised cloud that shows no beams (a 1 x N frame: a non-repetitive
+scanner's, a filtered one) is cut into connected pieces (DBSCAN) within the range the camera sees the board at,
+tried as segments are, and only then peeled by RANSAC planes, each plane's inliers clustered. The candidate
+whose extent in its plane matches the board's outer rectangle wins; with the camera's view of the board, only
+candidates at its range and incidence (the angle between the line of sight and the normal, the same in both
+sensors' frames) compete. The plane is then refined by least
 squares; the rectangle's in-plane pose comes from the minimum-area rectangle around the points, which is good to
 a centimetre or two: enough to start PnP, not enough to finish it (the plane itself is what the joint
 refinement uses). A rectangle is symmetric under a half turn about its normal, so both poses are returned.
@@ -42,6 +45,8 @@ SIZE_TOLERANCE_RING_GAPS = 1.5  # ... or this many ring gaps at the board's rang
 OVERSIZE = (1.05, 0.05)  # at most this factor plus this many metres larger: range noise along tilted rays
 # spreads a board's returns over its edges by a centimetre or two on each side
 RANGE_GATE_M = 0.5  # a candidate further than this from the range the camera sees the board at is another thing
+INCIDENCE_GATE_DEG = 15.0  # ... and one seen at an incidence further than this from the camera's (the rig's
+# baseline changes the angle between the line of sight and the board's normal by a few degrees at 1 m)
 JUMP_M = 0.05  # neighbouring pixels further apart in range than this (+ a fraction of the range) are cut apart
 JUMP_FRACTION = 0.05  # a board tilted 40 degrees at 3 m steps ~10 cm between rings
 GUIDED_OUTLINE_M = 0.02  # a predicted board's outline is grown by this much (the size check allows 5 %)
@@ -157,10 +162,19 @@ def _trim(cl: np.ndarray, spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTER
     return cl[counts > ISOLATION_MIN_NEIGHBOURS]
 
 
+def incidence_deg(normal: np.ndarray, centre: np.ndarray) -> float:
+    """The angle (degrees) between a plane's normal and the line of sight to `centre` from the frame's origin:
+    the same in the camera's frame and the LiDAR's (up to the rig's baseline), whatever the rotation between them."""
+    return float(np.degrees(np.arccos(np.clip(abs(float(normal @ centre)) / max(float(np.linalg.norm(centre)), 1e-9),
+                                              0.0, 1.0))))
+
+
 def _match(cl: np.ndarray, spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTERN,
-           near_m: float | None = None) -> float | None:
+           near_m: float | None = None, near_incidence_deg: float | None = None) -> float | None:
     """How far a planar cluster's extent is from the board's (lower is better), None if it is no board (or, with
-    `near_m`, the range the camera sees the board at, one further than RANGE_GATE_M from it)."""
+    `near_m`, the range the camera sees the board at, one further than RANGE_GATE_M from it; with
+    `near_incidence_deg`, the camera's `incidence_deg` of the board, one seen at an incidence further than
+    INCIDENCE_GATE_DEG from it: a wall or the floor cut to a board's size by the range gate)."""
     W, H = spec.outer_size_m
     long_side, short_side = max(W, H), min(W, H)
     if len(cl) < MIN_POINTS:
@@ -171,7 +185,9 @@ def _match(cl: np.ndarray, spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTE
     n, d, rms = fit_plane(cl)
     if rms > PLANE_THRESHOLD_M:
         return None
-    _, w, h, _ = _rectangle(cl, n, d, spec)
+    centre, w, h, _ = _rectangle(cl, n, d, spec)
+    if near_incidence_deg is not None and abs(incidence_deg(n, centre) - near_incidence_deg) > INCIDENCE_GATE_DEG:
+        return None
     ew, eh = abs(w - long_side) / long_side, abs(h - short_side) / short_side
     # A sparse sensor's rings miss up to a gap at each edge: the allowed shortfall grows with the ring gap there.
     tol_w = max(SIZE_TOLERANCE[0], SIZE_TOLERANCE_RING_GAPS * pattern.ring_gap_rad * r / long_side)
@@ -281,13 +297,16 @@ def _planar_clusters(points: np.ndarray, max_planes: int, rng: np.random.Generat
 
 
 def _best_board(clusters: list[np.ndarray], spec: BoardSpec, pattern: ScanPattern = DEFAULT_PATTERN,
-                near_m: float | None = None) -> LidarBoard:
+                near_m: float | None = None, near_incidence_deg: float | None = None) -> LidarBoard:
     trimmed = [_trim(cl, spec, pattern) for cl in clusters]
-    scored = [(score, cl) for cl in trimmed if (score := _match(cl, spec, pattern, near_m)) is not None]
+    scored = [(score, cl) for cl in trimmed
+              if (score := _match(cl, spec, pattern, near_m, near_incidence_deg)) is not None]
     if not scored:
         W, H = spec.outer_size_m
         where = f"within {pattern.max_range_m(spec):.1f} m of the LiDAR" + (
-            "" if near_m is None else f" and {RANGE_GATE_M:g} m of the {near_m:.2f} m the camera sees it at")
+            "" if near_m is None else f" and {RANGE_GATE_M:g} m of the {near_m:.2f} m the camera sees it at"
+            + ("" if near_incidence_deg is None else f", at {near_incidence_deg:.0f} +- {INCIDENCE_GATE_DEG:g} degrees "
+               "incidence"))
         raise CalibrationError(f"no {W:.2f} x {H:.2f} m board-sized plane {where}")
     return _board_from_cluster(min(scored, key=lambda sc: sc[0])[1], spec)
 
@@ -327,45 +346,78 @@ def destaggered(frame, meta) -> tuple[np.ndarray, np.ndarray]:
     return frame.xyz[rows, cols], frame.returns[rows, cols]
 
 
-def find_board_in_frame(frame, meta, spec: BoardSpec, seed: int = 0, near_m: float | None = None) -> LidarBoard:
+def find_board_in_frame(frame, meta, spec: BoardSpec, seed: int = 0, near_m: float | None = None,
+                        near_incidence_deg: float | None = None) -> LidarBoard:
     """Locate the board in a LidarFrame (organised: staggered, as read, `meta` its Ouster metadata or None for a
     frame without, such as a bag's or a PCD's; 1 x N: `find_board`). `near_m`: the range from the camera to the
     board's centre, which the LiDAR's differs from by no more than the rig's baseline; candidates elsewhere are
-    left out. Radii and tolerances follow the frame's `ScanPattern`.
+    left out; `near_incidence_deg`: the camera's `incidence_deg` of the board, candidates seen at another
+    incidence are left out. Radii and tolerances follow the frame's `ScanPattern`.
 
     Segments are cut at depth jumps first; within a segment (a board close to a wall may join it) planes are
     peeled as in `find_board`.
     """
     pattern = ScanPattern.of_frame(frame, meta)
     if frame.shape[0] == 1:
-        return find_board(frame.points(), spec, seed, pattern, near_m)
-    rng = np.random.default_rng(seed)
+        return find_board(frame.points(), spec, seed, pattern, near_m, near_incidence_deg)
     segments = range_segments(*destaggered(frame, meta), pattern.max_range_m(spec))
+    return _board_in_segments(segments, spec, np.random.default_rng(seed), pattern, near_m, near_incidence_deg)
+
+
+def _board_in_segments(segments: list[np.ndarray], spec: BoardSpec, rng: np.random.Generator, pattern: ScanPattern,
+                       near_m: float | None, near_incidence_deg: float | None) -> LidarBoard:
+    """The board among segments of a cloud (each a connected piece of surface): a board held in the air is a
+    segment of its own, so those of about its size are tried first (one plane each), big segments are peeled
+    (PLANES_PER_SEGMENT planes) only if need be."""
     diag = float(np.hypot(*spec.outer_size_m))
     extent = [float(np.linalg.norm(seg.max(axis=0) - seg.min(axis=0))) for seg in segments]
-    # A board held in the air is a segment of its own: try those first, peel big segments only if need be.
     small = [seg for seg, e in zip(segments, extent) if e <= 1.5 * diag]
     try:
-        return _best_board([c for seg in small for c in _planar_clusters(seg, 1, rng, pattern)], spec, pattern, near_m)
+        return _best_board([c for seg in small for c in _planar_clusters(seg, 1, rng, pattern)], spec, pattern, near_m,
+                           near_incidence_deg)
     except CalibrationError:
         large = [seg for seg, e in zip(segments, extent) if e > 1.5 * diag]
         return _best_board([c for seg in large for c in _planar_clusters(seg, PLANES_PER_SEGMENT, rng, pattern)],
-                           spec, pattern, near_m)
+                           spec, pattern, near_m, near_incidence_deg)
+
+
+def _euclidean_segments(points: np.ndarray, pattern: ScanPattern) -> list[np.ndarray]:
+    """A 1 x N cloud's segments: DBSCAN clusters of its points (`_cluster_eps`: a ring gap and a half, or a few
+    median neighbour spacings), the unorganised counterpart of `range_segments`."""
+    if len(points) < MIN_POINTS:
+        return []
+    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).cluster_dbscan(
+        _cluster_eps(points, pattern), 5))
+    counts = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, int)
+    return [points[labels == k] for k in np.flatnonzero(counts >= MIN_POINTS)]
 
 
 def find_board(points: np.ndarray, spec: BoardSpec, seed: int = 0, pattern: ScanPattern = DEFAULT_PATTERN,
-               near_m: float | None = None) -> LidarBoard:
+               near_m: float | None = None, near_incidence_deg: float | None = None) -> LidarBoard:
     """Locate `spec`'s board among (N, 3) LiDAR-frame points; CalibrationError if no board-sized plane is there.
 
     With `near_m` (the camera's range to the board) only points within RANGE_GATE_M of that range, grown by the
-    board's half diagonal, are searched: the planes near where the camera says the board is.
+    board's half diagonal, are searched, and with `near_incidence_deg` (the camera's `incidence_deg` of it) only
+    planes seen at about that incidence are taken: the planes near where the camera says the board is, without
+    an extrinsic (the two are the same in both sensors' frames). A cloud with neither a grid nor rings (a
+    non-repetitive scanner's, a filtered one) is searched this way first; where that fails, the views found
+    give a rough extrinsic and `find_board_near` looks where it predicts (`extrinsics_session.board_views`).
     """
     r = np.linalg.norm(points, axis=1)
     keep = (r < pattern.max_range_m(spec)) & np.all(np.isfinite(points), axis=1) & (r > 0)
     if near_m is not None:
         keep &= np.abs(r - near_m) < RANGE_GATE_M + 0.5 * float(np.hypot(*spec.outer_size_m))
-    return _best_board(_planar_clusters(points[keep], MAX_PLANES, np.random.default_rng(seed), pattern), spec,
-                       pattern, near_m)
+    rng = np.random.default_rng(seed)
+    if near_m is not None:
+        # Planes peeled off the whole range shell cut strips off the board (a wall's 3 cm band through it):
+        # connected pieces first, as a grid's range segments, then the shell.
+        try:
+            return _board_in_segments(_euclidean_segments(points[keep], pattern), spec, rng, pattern, near_m,
+                                      near_incidence_deg)
+        except CalibrationError:
+            pass
+    return _best_board(_planar_clusters(points[keep], MAX_PLANES, rng, pattern), spec, pattern, near_m,
+                       near_incidence_deg)
 
 
 def find_board_near(points: np.ndarray, spec: BoardSpec, T_lidar_board_guess: np.ndarray, seed: int = 0,

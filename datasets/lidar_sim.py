@@ -102,3 +102,20 @@ def simulate_frames(
             xyz=xyz,
         )
         yield SimulatedFrame(frame, face)
+
+
+def simulate_nonrepetitive(scene: Scene, T_map_lidar: np.ndarray, n_points: int, half_fov_deg: float,
+                           range_noise_m: float, seed: int) -> np.ndarray:
+    """(N, 3) returns, LiDAR frame (x forward), of a non-repetitive scanner (as Livox's): `n_points` rays in
+    directions uniform over a cone of `half_fov_deg` about +x, from one origin, with Gaussian range noise. Its
+    clouds show no beams or columns: no ring field, no organised grid, no elevation clusters."""
+    rng = np.random.default_rng(seed)
+    cos_t = rng.uniform(np.cos(np.radians(half_fov_deg)), 1.0, n_points)
+    phi = rng.uniform(0.0, 2 * np.pi, n_points)
+    sin_t = np.sqrt(1.0 - cos_t**2)
+    d = np.column_stack([cos_t, sin_t * np.cos(phi), sin_t * np.sin(phi)])
+    d_map = d @ T_map_lidar[:3, :3].T
+    rays = np.hstack([np.broadcast_to(T_map_lidar[:3, 3], d.shape), d_map]).astype(np.float32)
+    t = scene.raycasting_scene().cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    ok = np.isfinite(t)
+    return d[ok] * (t[ok] + rng.normal(0.0, range_noise_m, int(ok.sum())))[:, None]
