@@ -492,6 +492,8 @@ class LiveConfig(_Section):
     # vertices are ~10 cm triangles over a room, so a finer grid is not seen there; it takes a third of the time,
     # at 0.03 less blind-spot F1 on the tuning rooms. The last version (at the stop) uses the mesh section's.
     fast_cell_m: NonNegative = 0.12
+    incremental: bool = True  # re-mesh only the map's columns with new surface, re-label those rescanned (mesh.blocks)
+    block_m: Positive = 2.5  # ... the columns' side, metres
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
     blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions

@@ -160,6 +160,7 @@ class LiveLoop:
         self.mapped: list[tuple[int, int]] = []
         self.latencies: list[float] = []
         self.updates: list[Update] = []
+        self.blocks: list[dict] = []  # per incremental version: columns re-meshed / re-labelled / kept, seconds
         self.warnings: list[str] = []
         self.started = 0.0
 
@@ -242,6 +243,8 @@ class LiveLoop:
                 self._pending[:0] = self._job_snapshot.arrivals
                 return
             self.updates.append(self._published(self._job_snapshot, done))
+            if done.blocks is not None:
+                self.blocks.append({"version": done.version, **done.blocks})
 
     def _version_cfg(self, final: bool) -> Config:
         """The configuration a version is meshed with: the live section's coarser Poisson cell for the versions
@@ -261,7 +264,8 @@ class LiveLoop:
         cloud = folder / "map.ply"
         write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
         self._job = self.mesher.submit(MeshJob(snap.version, cloud, folder, self._version_cfg(final), snap.trajectory,
-                                               snap.pose, self.live.blind_regions, self.live.min_region_m2))
+                                               snap.pose, self.live.blind_regions, self.live.min_region_m2,
+                                               incremental=self.live.incremental and not final))
         self._last_submit = time.monotonic()
 
     def _maybe_update(self) -> None:
@@ -323,8 +327,9 @@ class LiveLoop:
                 self._collect(wait=True)  # after a stop signal, the mesh being made is the last one
                 if stop.is_set():
                     reason = stop.reason
-                elif self.builder is not None and (self._pending or self._version_cfg(False) is not self.cfg):
-                    self._submit(final=True)  # the whole map, with the mesh section's settings, as the last version
+                elif self.builder is not None and (self._pending or self.live.incremental
+                                                   or self._version_cfg(False) is not self.cfg):
+                    self._submit(final=True)  # the whole map at once, with the mesh section's cell, as the last version
                     self._collect(wait=True)
         finally:
             self.feed.stop()
@@ -391,6 +396,7 @@ class LiveLoop:
             "stop_reason": reason, "duration_s": time.monotonic() - self.started, "speed": speed,
             "queue_frames": self.live.queue_frames, "update_period_s": self.live.update_period_s,
             "frame_s": _quantiles(self.frame_s), "mesh_s": _quantiles([u.mesh_s for u in self.updates]),
+            "incremental": self.blocks,
             "map_voxels": int(len(count)),
             "coverage": {"returns_p50": float(np.median(count)) if len(count) else 0.0,
                          "voxels_under_3_returns": int((count < 3).sum())},

@@ -38,6 +38,7 @@ class MeshJob:
     pose: np.ndarray  # T_map_lidar at the newest frame: where the blind regions are said from
     n_regions: int
     min_region_m2: float
+    incremental: bool = False  # only the map's changed columns re-meshed (mesh.blocks); else the whole map
 
 
 @dataclass(frozen=True)
@@ -53,26 +54,59 @@ class MeshDone:
     mesh_s: float = 0.0  # the mesh stage's own time (the job's queueing and transfer not included)
     peak_rss_mb: float = 0.0  # the mesher process's peak so far
     error: str | None = None
+    blocks: dict | None = None  # an incremental version: columns re-meshed / re-labelled / kept, seconds per step
+
+
+_BLOCKS = None  # the mesher process's BlockMesher: the columns' meshes live between versions
 
 
 def make_version(job: MeshJob) -> MeshDone:
-    """Run the mesh stage (fast mode) on the snapshot; its blind regions from the pose. The snapshot is removed."""
+    """Run the mesh stage (fast mode) on the snapshot, whole or by changed columns; its blind regions from the pose.
+    The snapshot is removed."""
     from limrsf.errors import LimrsfError
     from limrsf.live.guidance import blind_regions
     from limrsf.mesh.io import read_mesh_ply
     from limrsf.mesh.pipeline import mesh_cloud, peak_memory_gb
 
     t = time.monotonic()
+    blocks = None
     try:
-        res = mesh_cloud(job.cloud, job.folder, job.cfg, trajectory=job.trajectory, show_progress=False)
+        if job.incremental:
+            path, vertices, blind, blocks = _by_columns(job)
+        else:
+            res = mesh_cloud(job.cloud, job.folder, job.cfg, trajectory=job.trajectory, show_progress=False)
+            path, vertices, blind = (res.files["mesh_simplified.ply"], res.counts["vertices_simplified"],
+                                     res.blind_fraction_simplified)
     except LimrsfError as exc:  # too little map yet (the first seconds): the next version tries again
         return MeshDone(job.version, job.folder, None, peak_rss_mb=1024.0 * peak_memory_gb(), error=exc.message)
     finally:
         job.cloud.unlink(missing_ok=True)
-    path = res.files["mesh_simplified.ply"]
     regions = blind_regions(read_mesh_ply(path), job.pose, n=job.n_regions, min_area_m2=job.min_region_m2)
-    return MeshDone(job.version, job.folder, path, res.counts["vertices_simplified"], res.blind_fraction_simplified,
-                    regions, time.monotonic() - t, 1024.0 * peak_memory_gb())
+    return MeshDone(job.version, job.folder, path, vertices, blind, regions, time.monotonic() - t,
+                    1024.0 * peak_memory_gb(), blocks=blocks)
+
+
+def _by_columns(job: MeshJob) -> tuple[Path, int, float, dict]:
+    """An incremental version: the changed columns re-meshed (mesh.blocks), the union simplified and written as
+    the mesh stage writes its files."""
+    from limrsf.mesh import pipeline as P
+    from limrsf.mesh.blocks import BlockMesher
+    from limrsf.mesh.io import read_cloud
+
+    global _BLOCKS
+    if _BLOCKS is None or _BLOCKS.cfg != job.cfg:
+        _BLOCKS = BlockMesher(job.cfg, job.cfg.live.block_m)
+    t = time.monotonic()
+    union, upd = _BLOCKS.update(read_cloud(job.cloud), job.trajectory)
+    steps, warnings = P._Steps(False), []
+    t_s = time.monotonic()
+    simplified = P._simplify(union, job.cfg.mesh, job.cfg.mesh.target_vertices, False, steps, warnings)
+    files = P._write(job.folder, union, simplified, job.cfg.mesh, steps)
+    upd.seconds.update(simplify_write=time.monotonic() - t_s, total=time.monotonic() - t)
+    blocks = {"remeshed": upd.remeshed, "relabelled": upd.relabelled, "kept": upd.kept,
+              "points_meshed": upd.points_meshed, "vertices_full": upd.vertices, "seconds": upd.seconds}
+    return (files["mesh_simplified.ply"], simplified.n_vertices,
+            P._area_share(simplified, simplified.properties["blind"]), blocks)
 
 
 def _start() -> None:
