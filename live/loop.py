@@ -327,10 +327,13 @@ class LiveLoop:
                 self._collect(wait=True)  # after a stop signal, the mesh being made is the last one
                 if stop.is_set():
                     reason = stop.reason
-                elif self.builder is not None and (self._pending or self.live.incremental
-                                                   or self._version_cfg(False) is not self.cfg):
-                    self._submit(final=True)  # the whole map at once, with the mesh section's cell, as the last version
-                    self._collect(wait=True)
+                elif self.builder is not None:
+                    if self._pending:  # the last frames, as fast as any other version
+                        self._submit()
+                        self._collect(wait=True)
+                    if self.live.incremental or self._version_cfg(False) is not self.cfg:
+                        self._submit(final=True)  # then the whole map at once, with the mesh section's cell
+                        self._collect(wait=True)
         finally:
             self.feed.stop()
             if self.camera is not None:

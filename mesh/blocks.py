@@ -162,6 +162,7 @@ class BlockMesher:
                 mine = (owner[:, 0] == key[0]) & (owner[:, 1] == key[1])
                 self.columns[key] = _Column(int(v_of[key]), int(r_of[key]), submesh(full, mine))
             seconds["remesh"] = time.monotonic() - t
+            seconds.update({f"remesh_{k.replace(' ', '_')}": v for k, v in steps.timings.items()})
         if relabel:
             t = time.monotonic()
             self._relabel(cloud, relabel, dict(zip(map(tuple, uniq.tolist()), returns)))
