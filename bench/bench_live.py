@@ -103,6 +103,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speeds", default="1,2,4", help="replay speeds, comma-separated")
     ap.add_argument("--seed", type=int, default=101)
+    ap.add_argument("--lab", action="store_true", help="the paper's 12 x 10 m lab (its 90 s walk) instead of the "
+                    "small room")
     ap.add_argument("--small-duration", type=float, metavar="S", help="simulate a longer walk in the small room "
                     "(sim.small_duration_s; default the simulator's 6 s): peak RSS against session length")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="configuration overrides")
@@ -122,11 +124,12 @@ def main() -> int:
 
     print(machine_line())
     cfg = Config()
-    name = f"small-{args.seed}"
+    name = f"{'lab' if args.lab else 'small'}-{args.seed}"
     if args.small_duration:
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, small_duration_s=args.small_duration))
         name += f"-{args.small_duration:g}s"
-    session = cached_session(name, cfg, args.seed, True)
+    session = cached_session(name, cfg, args.seed, not args.lab)
+    room = "the paper's lab" if args.lab else "small room"
     runs = [(1.0, int(p), []) for p in args.passes.split(",")] if args.passes else \
         [(float(s), 1, []) for s in args.speeds.split(",")]
     if args.compare:
@@ -142,8 +145,8 @@ def main() -> int:
         rows.append({**json.loads(r.stdout.strip().splitlines()[-1]), "extra": extra})
         print(f"  {speed:g}x, {passes} pass(es) done: {rows[-1]}", file=sys.stderr, flush=True)
     if args.passes:
-        return memory_table(rows, args)
-    print(f"\nsmall room, seed {args.seed}, {rows[0]['frames_in'] / 10:g} s walk, 1024x10 (10 Hz); configuration "
+        return memory_table(rows, args, room)
+    print(f"\n{room}, seed {args.seed}, {rows[0]['frames_in'] / 10:g} s walk, 1024x10 (10 Hz); configuration "
           f"overrides: {', '.join(args.set) or 'none'}\n")
     print("| replay speed | frames in | dropped | mesh versions | mesh s / version | frame ms p50 / p95 | "
           "scan-to-hologram p50 / p95 s | peak RSS MB |")
@@ -169,9 +172,9 @@ def main() -> int:
     return 0
 
 
-def memory_table(rows: list[dict], args) -> int:
+def memory_table(rows: list[dict], args, room: str) -> int:
     """Peak RSS against session length (the back-and-forth replays)."""
-    print(f"\nsmall room, seed {args.seed}, walked forth and back; 1x; configuration overrides: "
+    print(f"\n{room}, seed {args.seed}, walked forth and back; 1x; configuration overrides: "
           f"{', '.join(args.set) or 'none'}\n")
     print("| passes | session s | frames in | dropped | map voxels | peak RSS loop MB | peak RSS mesher MB | "
           "scan-to-hologram p95 s |")

@@ -140,6 +140,17 @@ class GuardedOdometry:
         self.odo = Odometry(self.cfg, deskew_with=Trajectory(np.zeros(1, np.int64), np.eye(4)[None])
                             if self.refine else None)
 
+    def stop_refining(self) -> None:
+        """From the next frame on, only the first chain (half the work): its poses put where the refined chain
+        left off, so the trajectory goes on without a step."""
+        from limrsf.transforms import invert
+
+        if self.first is None:
+            return
+        if self.first.poses and self.odo.poses:
+            self.correction = self.correction @ self.odo.poses[-1] @ invert(self.first.poses[-1])
+        self.odo, self.first, self.refine = self.first, None, False
+
     def _register(self, frame: LidarFrame) -> tuple[int, np.ndarray] | None:
         if self.first is None:
             return self.odo.step(frame)

@@ -494,6 +494,7 @@ class LiveConfig(_Section):
     fast_cell_m: NonNegative = 0.12
     incremental: bool = True  # re-mesh only the map's columns with new surface, re-label those rescanned (mesh.blocks)
     block_m: Positive = 2.5  # ... the columns' side, metres
+    mesher_threads: NonNegativeInt = 1  # the mesher process's OpenMP threads (0: all cores); 1 leaves a core to the frames
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
     blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions

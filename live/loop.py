@@ -140,7 +140,7 @@ class LiveLoop:
         self.serve_options, self.on_serving = serve_options, on_serving
         self.server = None
         self.show_status = show_status
-        self.mesher = Mesher()
+        self.mesher = Mesher(self.live.mesher_threads)
         self.mesher_peak_mb = 0.0
         self._job: Future | None = None
         self._job_snapshot: _Snapshot | None = None
@@ -169,6 +169,10 @@ class LiveLoop:
         from limrsf.fusion.pipeline import MapBuilder
 
         t = time.monotonic()
+        if self.odo.refine and self.feed.pending >= max(self.live.queue_frames // 2, 2):
+            self.odo.stop_refining()  # falling behind: half the odometry's work, rather than dropping frames
+            self.warnings.append(f"odometry refinement off from frame {a.index}: the loop could not keep up "
+                                 f"({self.feed.pending} frames queued)")
         step = self.odo.step(a.frame)
         if step is None:
             self.frames_skipped += 1

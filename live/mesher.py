@@ -109,9 +109,14 @@ def _by_columns(job: MeshJob) -> tuple[Path, int, float, dict]:
             P._area_share(simplified, simplified.properties["blind"]), blocks)
 
 
-def _start() -> None:
-    """The process's start: SIGINT ignored (the loop decides when to stop), the mesh stage imported once."""
+def _start(threads: int) -> None:
+    """The process's start: SIGINT ignored (the loop decides when to stop), its OpenMP threads (Open3D's Poisson
+    and normals) set before Open3D starts any, the mesh stage imported once."""
+    import os
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if threads > 0:
+        os.environ["OMP_NUM_THREADS"] = str(threads)
     import limrsf.live.guidance  # noqa: F401
     import limrsf.mesh.pipeline  # noqa: F401
 
@@ -121,10 +126,12 @@ def _ready() -> bool:
 
 
 class Mesher:
-    """One mesher process; `submit(job)` -> Future[MeshDone]. Started (and its imports done) on creation."""
+    """One mesher process of `threads` OpenMP threads (0: as many as cores); `submit(job)` -> Future[MeshDone].
+    Started (and its imports done) on creation."""
 
-    def __init__(self) -> None:
-        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_start)
+    def __init__(self, threads: int = 0) -> None:
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_start,
+                                        initargs=(threads,))
         self._warm = self.pool.submit(_ready)
 
     def wait_ready(self, timeout_s: float = 120.0) -> None:

@@ -295,11 +295,18 @@ def test_guarded_odometry_no_false_jumps_refines_and_catches_a_turn(small_sessio
     frames = list(open_source(small_session).lidar_frames())
     plain, guarded = Odometry(cfg.fusion), GuardedOdometry(cfg.fusion, *limits, refine=False)
     refined = GuardedOdometry(cfg.fusion, *limits, refine=True)
-    for f in frames:
+    shed = GuardedOdometry(cfg.fusion, *limits, refine=True)  # refinement dropped half-way (the loop behind)
+    for k, f in enumerate(frames):
         plain.step(f)
         guarded.step(f)
         refined.step(f)
-    assert guarded.jumps == [] and refined.jumps == []
+        if k == 30:
+            shed.stop_refining()
+        shed.step(f)
+    assert guarded.jumps == [] and refined.jumps == [] and shed.jumps == [] and not shed.refine
+    np.testing.assert_allclose(shed.trajectory().poses[:31], refined.trajectory().poses[:31], atol=1e-9)
+    step = np.linalg.norm(np.diff(shed.trajectory().poses[:, :3, 3], axis=0), axis=1)
+    assert step[29:33].max() < 2 * np.median(step), step[29:33]  # carried on without a step
     np.testing.assert_allclose(guarded.trajectory().poses, plain.trajectory().poses, atol=1e-9)
     gt = read_tum(small_session / "gt" / "trajectory.tum")
     ate_plain = absolute_trajectory_error(plain.trajectory(), gt)[0]
