@@ -492,7 +492,10 @@ class LiveConfig(_Section):
     # vertices are ~10 cm triangles over a room, so a finer grid is not seen there; it takes a third of the time,
     # at 0.03 less blind-spot F1 on the tuning rooms. The last version (at the stop) uses the mesh section's.
     fast_cell_m: NonNegative = 0.12
-    incremental: bool = True  # re-mesh only the map's columns with new surface, re-label those rescanned (mesh.blocks)
+    # Re-mesh only the map's columns with new surface, re-label those rescanned (mesh.blocks). Off: in the rooms
+    # measured (6 x 5 m, 12 x 10 m) a 360-degree LiDAR brings new surface to most columns at every update, and
+    # by columns took 1.03-1.17 x the whole map's time (docs/benchmarks.md); for spaces it cannot see at once.
+    incremental: bool = False
     block_m: Positive = 2.5  # ... the columns' side, metres
     mesher_threads: NonNegativeInt = 1  # the mesher process's OpenMP threads (0: all cores); 1 leaves a core to the frames
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted

@@ -9,7 +9,8 @@ Besides the frame reader (`FrameFeed`) and, for the live rig, the camera reader 
   `live.silent_after_s`: said, and the last mesh stays served;
 - the mesher, a process of its own (`live.mesher`: in this one it starved the mapping): every
   `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh stage (`mesh_cloud`,
-  fast mode, whole map, Poisson cell `live.fast_cell_m`), and the loop publishes the simplified mesh through the
+  fast mode, Poisson cell `live.fast_cell_m`; the whole map, or with `live.incremental` only its columns with new
+  surface: `mesh.blocks`), and the loop publishes the simplified mesh through the
   `limrsf serve` server with header stamp = the sensor time of the newest LiDAR frame in it; the largest blind
   regions go to the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String; the WebXR page
   lists and marks them).
