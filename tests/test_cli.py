@@ -101,18 +101,6 @@ def test_parser_is_buildable_without_side_effects():
 # ---- the parser's structure: stages, configuration options, logging, several paths ------------------------------
 
 
-@pytest.mark.parametrize("cmd", [["audit"]], ids=" ".join)
-def test_contract_commands_of_stages_not_built_yet(cmd, tmp_path, capsys):
-    """They parse their contract options, then say the stage is not built: one line, exit 2."""
-    cam = tmp_path / "camera.yaml"
-    cam.write_text("x")
-    args = {"audit": [str(tmp_path), "--out", str(tmp_path / "audit"), "--workers", "2"]}
-    capsys.readouterr()
-    assert main([*cmd, *args[cmd[-1]]]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "not implemented yet" in err and "stage is not built" in err, err
-
-
 def _effective(*argv: str):
     from limrsf.cli import effective_config
 

@@ -59,8 +59,10 @@ def live_run(small_session, tmp_path_factory):
         clients.append((conn, receiver))
 
     camera, extrinsics = _gt(small_session)
-    res = run_live(small_session, camera, extrinsics, _cfg(), out=out, speed=1.0, serve=True, on_serving=serving,
-                   show_status=False)
+    # A queue that never fills: on a machine busy with other tests the loop falls behind, and would shed its
+    # refinement or drop frames; the comparisons with batch below are of the same odometry.
+    res = run_live(small_session, camera, extrinsics, _cfg(live={"queue_frames": 1000}), out=out, speed=1.0,
+                   serve=True, on_serving=serving, show_status=False)
     conn, receiver = clients[0]
     conn.wait_messages("/limrsf/mesh", res.report["updates"], 20)
     meshes = [r for r in conn.received if r.topic == "/limrsf/mesh"]

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from limrsf.config import Config
-from limrsf.errors import InputError, LimrsfError, require_dir, require_file
+from limrsf.errors import InputError, require_dir, require_file
 
 Handler = Callable[[argparse.Namespace, Config], int]
 CONFIG_KEYS = "_config_keys"  # parser default: option dest -> (its flag, the configuration key(s) it sets)
@@ -113,12 +113,3 @@ def write_json(path: str | Path | None, data: Any) -> None:
 
     if path:
         write_text(path, json.dumps(data, indent=2, sort_keys=False, default=float) + "\n")
-
-
-def not_built(name: str, stage: str) -> Handler:
-    """The handler of a command whose stage does not exist yet: says so, exit 2."""
-
-    def run(args: argparse.Namespace, cfg: Config) -> int:
-        raise LimrsfError(f"'{name}' is not implemented yet: the {stage} stage is not built")
-
-    return run
