@@ -36,6 +36,10 @@ EXACT_FILES = ("scan_000.ply", "colored.ply", "poses.tum")
 # < 0.001 in the truth F1, by 0.005 in SSIM of the mesh rendered at a camera pose. The results must agree within 4x
 # that spread, far below what a different configuration or input moves them by (a 0.05 m voxel: F1 0.72 vs 0.60).
 REL_TOL, ABS_TOL = 0.01, 0.02
+# The blind-spot scores against the truth move more: Open3D's Poisson on a worker's one OpenMP thread (the Dask
+# nanny sets OMP_NUM_THREADS=1) differs by a few vertices from the reference's two, and a blind vertex more or
+# less near the truth's edge moves precision. Measured up to 0.027 (a CI run); other metrics stay within ABS_TOL.
+TRUTH_ABS_TOL = 0.05
 
 
 def _strip(session_yaml: Path, keys: tuple[str, ...]) -> None:
@@ -102,7 +106,8 @@ def assert_same_results(ours: Path, theirs: Path, name: str) -> None:
             a = {k: v for k, v in a.items() if not k.startswith("seconds.")}
             b = {k: v for k, v in b.items() if not k.startswith("seconds.")}
         assert a.keys() == b.keys(), (name, doc, a.keys() ^ b.keys())
-        off = {k: (a[k], b[k]) for k in a if not math.isclose(a[k], b[k], rel_tol=REL_TOL, abs_tol=ABS_TOL)}
+        off = {k: (a[k], b[k]) for k in a if not math.isclose(
+            a[k], b[k], rel_tol=REL_TOL, abs_tol=TRUTH_ABS_TOL if ".truth_" in k or k.startswith("truth_") else ABS_TOL)}
         assert not off, (name, doc, off)
 
 
