@@ -81,13 +81,19 @@ class Odometry:
 
     def trajectory(self) -> Trajectory:
         """The poses so far; the first frame's start gets the first pose (kiss-icp takes that frame as static)."""
-        if not self.poses:
-            raise FusionError("odometry: no LiDAR frame with returns")
-        stamps, poses = list(self.stamps), list(self.poses)
-        if self.first_stamp is not None and self.first_stamp < stamps[0]:
-            stamps.insert(0, self.first_stamp)
-            poses.insert(0, poses[0])
-        return Trajectory(np.asarray(stamps, np.int64), np.stack(poses))
+        return _trajectory(self.stamps, self.poses, self.first_stamp)
+
+
+def _trajectory(stamps: list[int], poses: list[np.ndarray], first_start: int | None) -> Trajectory:
+    """The poses at their frames' ends, and the first one also at the first frame's start (kiss-icp takes that
+    frame as static)."""
+    if not poses:
+        raise FusionError("odometry: no LiDAR frame with returns")
+    stamps, poses = list(stamps), list(poses)
+    if first_start is not None and first_start < stamps[0]:
+        stamps.insert(0, first_start)
+        poses.insert(0, poses[0])
+    return Trajectory(np.asarray(stamps, np.int64), np.stack(poses))
 
 
 def odometry_trajectory(frames: Callable[[], Iterable[LidarFrame]], cfg: FusionConfig, total: int = 0,
@@ -203,10 +209,4 @@ class GuardedOdometry:
 
     def trajectory(self) -> Trajectory:
         """The corrected poses so far (the first frame's start gets the first pose, as `Odometry.trajectory`)."""
-        if not self.poses:
-            raise FusionError("odometry: no LiDAR frame with returns")
-        stamps, poses = list(self.stamps), list(self.poses)
-        if self._first_start is not None and self._first_start < stamps[0]:
-            stamps.insert(0, self._first_start)
-            poses.insert(0, poses[0])
-        return Trajectory(np.asarray(stamps, np.int64), np.stack(poses))
+        return _trajectory(self.stamps, self.poses, self._first_start)

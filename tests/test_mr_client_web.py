@@ -3,6 +3,7 @@ error, draws the mesh, follows an update; and the HTTP side: token, origin, the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
@@ -61,34 +62,41 @@ def _poll(page, expression: str, timeout_s: float = 30.0):
     raise AssertionError(f"{expression} still false after {timeout_s:g} s: {page.evaluate('window.limrsfViewer')}")
 
 
-@pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium (make setup installs it)")
-def test_viewer_in_chromium_draws_the_mesh_and_follows_an_update(tmp_path):
+@contextlib.contextmanager
+def _viewer_page():
+    """A page of Debian's Chromium (software WebGL), and the list of errors it reports (console, page, requests)."""
     from playwright.sync_api import sync_playwright
 
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM,
+                                     args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+        try:
+            page = browser.new_page(viewport={"width": 480, "height": 360})
+            problems: list[str] = []
+            page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: problems.append(str(e)))
+            page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
+            yield page, problems
+        finally:
+            browser.close()
+
+
+@pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium (make setup installs it)")
+def test_viewer_in_chromium_draws_the_mesh_and_follows_an_update(tmp_path):
     first = write_grid_mesh(tmp_path / "mesh_simplified.ply", 60, seed=1)
     second = write_grid_mesh(tmp_path / "next.ply", 60, seed=4, blind_fraction=0.4)
     with BackgroundServer(first, _cfg(web_token=TOKEN), {"host": "127.0.0.1", "port": 0, "web_port": 0}) as srv:
         assert srv.info.web_url.endswith(f"?token={TOKEN}")
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM,
-                                         args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-            try:
-                page = browser.new_page(viewport={"width": 480, "height": 360})
-                problems = []
-                page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
-                page.on("pageerror", lambda e: problems.append(str(e)))
-                page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
-                page.goto(srv.info.web_url)
-                _poll(page, "window.limrsfViewer && window.limrsfViewer.meshes >= 1")
-                time.sleep(0.3)  # a few animation frames
-                shot1 = page.screenshot(path=str(tmp_path / "viewer_mesh1.png"))
-                srv.publish_file(second)
-                _poll(page, "window.limrsfViewer.meshes >= 2")
-                time.sleep(0.3)
-                shot2 = page.screenshot(path=str(tmp_path / "viewer_mesh2.png"))
-                state = page.evaluate("window.limrsfViewer")
-            finally:
-                browser.close()
+        with _viewer_page() as (page, problems):
+            page.goto(srv.info.web_url)
+            _poll(page, "window.limrsfViewer && window.limrsfViewer.meshes >= 1")
+            time.sleep(0.3)  # a few animation frames
+            shot1 = page.screenshot(path=str(tmp_path / "viewer_mesh1.png"))
+            srv.publish_file(second)
+            _poll(page, "window.limrsfViewer.meshes >= 2")
+            time.sleep(0.3)
+            shot2 = page.screenshot(path=str(tmp_path / "viewer_mesh2.png"))
+            state = page.evaluate("window.limrsfViewer")
     assert problems == []
     assert (state["version"], state["vertices"], state["triangles"]) == (2, 3600, 2 * 59 * 59)
     a, b = _pixels(shot1)[40:290], _pixels(shot2)[40:290]  # the canvas between the status line and the XR button
@@ -179,8 +187,6 @@ def test_viewer_lists_and_marks_the_live_blind_regions(tmp_path):
     """The live loop's blind regions (a JSON string on a side topic) reach the page: listed in words under the
     status line and marked at their centroids (map Z-up -> glTF Y-up, in the mesh's holder); a newer message
     replaces them, and a browser that connects later gets the newest."""
-    from playwright.sync_api import sync_playwright
-
     mesh = write_grid_mesh(tmp_path / "mesh_simplified.ply", 40, seed=2)
     regions = [{"area_m2": 1.25, "vertices": 40, "centroid_map": [1.0, 2.0, 0.5], "offset_lidar": [-2.0, 1.0, -0.5],
                 "distance_m": 2.2, "extent_m": 1.1, "text": "2.2 m behind you, left, low"},
@@ -189,25 +195,17 @@ def test_viewer_lists_and_marks_the_live_blind_regions(tmp_path):
     topic = Config().live.blind_regions_topic
     with BackgroundServer(mesh, _cfg(), {"host": "127.0.0.1", "port": 0, "web_port": 0}) as srv:
         srv.publish_string(topic, json.dumps({"stamp_ns": 1, "version": 1, "regions": regions}))
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM,
-                                         args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
-            try:
-                page = browser.new_page(viewport={"width": 480, "height": 360})
-                problems = []
-                page.on("pageerror", lambda e: problems.append(str(e)))
-                page.goto(srv.info.web_url)  # connects after the regions were published: gets the newest
-                _poll(page, "window.limrsfViewer && window.limrsfViewer.regions.length == 2")
-                items = page.locator("#regions li").all_inner_texts()
-                markers = page.evaluate("window.limrsfViewer.markers")
-                srv.publish_string(topic, json.dumps({"stamp_ns": 2, "version": 2, "regions": regions[1:]}))
-                _poll(page, "window.limrsfViewer.regions.length == 1")
-                after = page.locator("#regions li").all_inner_texts()
-                srv.publish_string("/other/topic", "plain words, no JSON")
-                time.sleep(0.5)
-                still = page.evaluate("window.limrsfViewer.regions.length")
-            finally:
-                browser.close()
+        with _viewer_page() as (page, problems):
+            page.goto(srv.info.web_url)  # connects after the regions were published: gets the newest
+            _poll(page, "window.limrsfViewer && window.limrsfViewer.regions.length == 2")
+            items = page.locator("#regions li").all_inner_texts()
+            markers = page.evaluate("window.limrsfViewer.markers")
+            srv.publish_string(topic, json.dumps({"stamp_ns": 2, "version": 2, "regions": regions[1:]}))
+            _poll(page, "window.limrsfViewer.regions.length == 1")
+            after = page.locator("#regions li").all_inner_texts()
+            srv.publish_string("/other/topic", "plain words, no JSON")
+            time.sleep(0.5)
+            still = page.evaluate("window.limrsfViewer.regions.length")
     assert problems == []
     assert items == ["2.2 m behind you, left, low (1.3 m²)", "1.0 m ahead of you, level (0.3 m²)"]
     assert markers == [[1.0, 0.5, -2.0], [-1.0, 1.5, 0.0]]  # (x, y, z) map -> (x, z, -y) glTF
