@@ -89,8 +89,7 @@ def make_version(job: MeshJob) -> MeshDone:
 def _by_columns(job: MeshJob) -> tuple[Path, int, float, dict]:
     """An incremental version: the changed columns re-meshed (mesh.blocks), the union simplified and written as
     the mesh stage writes its files."""
-    from limrsf.mesh import pipeline as P
-    from limrsf.mesh.blocks import BlockMesher
+    from limrsf.mesh.blocks import BlockMesher, write_union
     from limrsf.mesh.io import read_cloud
 
     global _BLOCKS
@@ -98,15 +97,12 @@ def _by_columns(job: MeshJob) -> tuple[Path, int, float, dict]:
         _BLOCKS = BlockMesher(job.cfg, job.cfg.live.block_m)
     t = time.monotonic()
     union, upd = _BLOCKS.update(read_cloud(job.cloud), job.trajectory)
-    steps, warnings = P._Steps(False), []
     t_s = time.monotonic()
-    simplified = P._simplify(union, job.cfg.mesh, job.cfg.mesh.target_vertices, False, steps, warnings)
-    files = P._write(job.folder, union, simplified, job.cfg.mesh, steps)
+    path, simplified, blind = write_union(union, job.folder, job.cfg)
     upd.seconds.update(simplify_write=time.monotonic() - t_s, total=time.monotonic() - t)
     blocks = {"remeshed": upd.remeshed, "relabelled": upd.relabelled, "kept": upd.kept,
               "points_meshed": upd.points_meshed, "vertices_full": upd.vertices, "seconds": upd.seconds}
-    return (files["mesh_simplified.ply"], simplified.n_vertices,
-            P._area_share(simplified, simplified.properties["blind"]), blocks)
+    return path, simplified.n_vertices, blind, blocks
 
 
 def _start(threads: int) -> None:

@@ -23,6 +23,7 @@ seams (each was meshed at its own time); the mesh written at the end of a live r
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -192,6 +193,17 @@ class BlockMesher:
             props = {f"blind_{r}": f for r, f in flags.items() if f"blind_{r}" in mesh.properties}
             col.mesh = mesh.with_properties(blind=blind, **props)
             col.returns = int(returns[key])
+
+
+def write_union(union: Mesh, out: Path, cfg: Config) -> tuple[Path, Mesh, float]:
+    """The union simplified to `mesh.target_vertices` and written as the mesh stage writes its files into `out`:
+    (mesh_simplified.ply, the simplified mesh, its blind share of the area)."""
+    from limrsf.mesh import pipeline as P
+
+    steps, warnings = P._Steps(False), []
+    simplified = P._simplify(union, cfg.mesh, cfg.mesh.target_vertices, False, steps, warnings)
+    files = P._write(out, union, simplified, cfg.mesh, steps)
+    return files["mesh_simplified.ply"], simplified, P._area_share(simplified, simplified.properties["blind"])
 
 
 def _member(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
