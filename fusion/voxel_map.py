@@ -307,16 +307,25 @@ class VoxelMap:
         ok = ws > 0
         return self._col("rgb_sum") / np.where(ok, ws, 1.0)[:, None], ok
 
-    def columns(self, uncolored_gray: int = 128, only_colored: bool = False) -> dict[str, np.ndarray]:
-        """PLY vertex columns: x, y, z, red, green, blue, view_count, intensity, point_count."""
+    def normals(self) -> np.ndarray:
+        """(M, 3) unit normals: the mean of the voxel's returns' normals (each facing its frame's sensor)."""
+        self.merge()
+        n = self._col("normal_sum")
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+    def columns(self, uncolored_gray: int = 128, only_colored: bool = False, normals: bool = False
+                ) -> dict[str, np.ndarray]:
+        """PLY vertex columns: x, y, z, [nx, ny, nz,] red, green, blue, view_count, intensity, point_count."""
         xyz = self.points()
         rgb, ok = self.colors()
         rgb8 = np.where(ok[:, None], np.clip(np.rint(rgb), 0, 255), float(uncolored_gray)).astype(np.uint8)
         sel = ok if only_colored else np.ones(len(xyz), bool)
         count = self._col("count")
+        n = self.normals()[sel] if normals else None
+        nrm = {f"n{a}": n[:, i].astype(np.float32) for i, a in enumerate("xyz")} if n is not None else {}
         return {
             "x": xyz[sel, 0].astype(np.float32), "y": xyz[sel, 1].astype(np.float32), "z": xyz[sel, 2].astype(np.float32),
-            "red": rgb8[sel, 0], "green": rgb8[sel, 1], "blue": rgb8[sel, 2],
+            **nrm, "red": rgb8[sel, 0], "green": rgb8[sel, 1], "blue": rgb8[sel, 2],
             "view_count": self._col("views")[sel].astype(np.uint32),
             "intensity": (self._col("intensity_sum") / np.maximum(count, 1))[sel].astype(np.float32),
             "point_count": count[sel].astype(np.uint32),

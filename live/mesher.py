@@ -34,7 +34,7 @@ class MeshJob:
     cloud: Path
     folder: Path
     cfg: Config
-    trajectory: Trajectory  # normals face the poses so far
+    trajectory: Trajectory | None  # normals estimated and facing the poses so far; None: the cloud's own normals
     pose: np.ndarray  # T_map_lidar at the newest frame: where the blind regions are said from
     n_regions: int
     min_region_m2: float
