@@ -138,6 +138,7 @@ KittiPoseTime = Literal["start", "middle", "end"]  # which instant of a LiDAR fr
 ServeProtocol = Literal["ros1", "ros2"]  # ROS-TCP-Endpoint message serialisation
 ChessboardDetector = Literal["classic", "sb"]
 RobustLoss = Literal["linear", "soft_l1", "huber", "cauchy", "arctan"]  # scipy.optimize.least_squares
+WalkShape = Literal["open", "closed"]  # closed: the simulated walk ends as it starts (limrsf.datasets.handheld)
 FUSION_METHODS: tuple[str, ...] = typing.get_args(FusionMethod)
 KITTI_POSE_TIMES: tuple[str, ...] = typing.get_args(KittiPoseTime)
 SERVE_PROTOCOLS: tuple[str, ...] = typing.get_args(ServeProtocol)
@@ -267,6 +268,7 @@ class SimConfig(_Section):
     duration_s: Positive = 90.0  # handheld walk
     small_duration_s: Positive = 6.0
     walk_speed_mps: Positive = 0.8
+    walk_shape: WalkShape = "open"  # closed: whole laps, continuous through the seam, to replay lap after lap
     carry_height_m: Positive = 1.35  # LiDAR height above the floor while walking
     camera_rate_hz: Positive = 1.0  # rendered camera frames per second (the real camera runs at 30)
     small_camera_rate_hz: Positive = 0.5
@@ -338,6 +340,9 @@ class MeshConfig(_Section):
     target_vertices: Count = 10_000  # simplified mesh for the headset (Eq. 7)
     vertex_tolerance: Fraction = 0.02  # the simplified mesh's vertex count is aimed within this share of the target
     poisson_scale: Annotated[float, Range(1.0)] = 1.1  # reconstruction cube / the samples' bounding cube (Open3D's)
+    # PoissonRecon's threads (0: all cores). 1: the same mesh on every run, and none of the random crashes its
+    # threads have (Open3D#6828), at 1.2-1.3x the time at depth 8 on 2 cores (limrsf.mesh.poisson)
+    poisson_threads: NonNegativeInt = 0
     max_memory_gb: NonNegative = 0.0  # Poisson refused when its estimated peak is larger; 0: the memory available
     # Fast mode (the default)
     fast_voxel_size_m: Positive = 0.05  # voxel filter: 5 x the OS0-32's 1 cm range noise, about Poisson's finest cell
@@ -489,15 +494,23 @@ class LiveConfig(_Section):
 
     update_period_s: Positive = 2.0  # a new mesh this often at most (one at a time: a slower mesh delays the next)
     # Poisson's finest cell for the versions made while scanning (0: mesh.fast_cell_m). The headset's 10,000
-    # vertices are ~10 cm triangles over a room, so a finer grid is not seen there; it takes a third of the time,
-    # at 0.03 less blind-spot F1 on the tuning rooms. The last version (at the stop) uses the mesh section's.
-    fast_cell_m: NonNegative = 0.12
+    # vertices are ~10 cm triangles over a room, so a finer grid is not seen there. 0.15 m is octree depth 6 in a
+    # 7 m room: 0.45 s against depth 7's 1.2 s, at the same blind-spot F1 against the truth on the tuning walks
+    # (seeds 101 and 0, docs/benchmarks.md). The last version (at the stop) uses the mesh section's.
+    fast_cell_m: NonNegative = 0.15
+    # ... and their voxel filter (0: mesh.fast_voxel_size_m), with the support rule's tolerance at least this, as
+    # the distance to the filtered points is measured: 0.08 m takes 2.5x fewer points through outlier removal and
+    # the rules, at 0.00-0.02 less F1 on the tuning walks.
+    fast_voxel_m: NonNegative = 0.08
+    # The versions made while scanning take the map's normals (each return's, from its frame's organised grid,
+    # facing its sensor) instead of estimating and orienting them anew: a third of a version's time.
+    map_normals: bool = True
     # Re-mesh only the map's columns with new surface, re-label those rescanned (mesh.blocks). Off: in the rooms
     # measured (6 x 5 m, 12 x 10 m) a 360-degree LiDAR brings new surface to most columns at every update, and
     # by columns took 1.03-1.17 x the whole map's time (docs/benchmarks.md); for spaces it cannot see at once.
     incremental: bool = False
     block_m: Positive = 2.5  # ... the columns' side, metres
-    mesher_threads: NonNegativeInt = 1  # the mesher process's OpenMP threads (0: all cores); 1 leaves a core to the frames
+    mesher_threads: NonNegativeInt = 1  # the mesher process's OpenMP and Poisson threads (0: all cores); 1 leaves a core to the frames
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
     blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions

@@ -203,7 +203,7 @@ def _reconstruct(cloud: Cloud, m: MeshConfig, paper: bool, steps: _Steps) -> tup
     need = check_memory(len(cloud), depth, cloud.extent_m, m.poisson_scale, m.max_memory_gb)
     steps.start("poisson", f"depth {depth} on {len(cloud):,} points, about {need:.1f} GB"
                 + (": this runs for minutes" if depth >= LONG_DEPTH and len(cloud) >= LONG_POINTS else ""))
-    mesh = create_from_point_cloud_poisson(cloud, depth, m.poisson_scale)
+    mesh = create_from_point_cloud_poisson(cloud, depth, m.poisson_scale, threads=m.poisson_threads)
     steps.done(f"{mesh.n_vertices:,} vertices")
     return mesh, depth, need
 

@@ -70,9 +70,13 @@ def check_memory(n_points: int, depth: int, extent_m: float, scale: float, max_m
 
 
 def create_from_point_cloud_poisson(cloud: Cloud, depth: int, scale: float = 1.1, linear_fit: bool = False,
-                                    samples_per_node: float = 1.5, point_weight: float = 2.0) -> Mesh:
+                                    samples_per_node: float = 1.5, point_weight: float = 2.0, threads: int = 0) -> Mesh:
     """Poisson surface of an oriented cloud: a mesh with Poisson-interpolated colours (where the cloud has
-    colours) and the property `density` (Eq. 5's d_i). MeshError if Poisson fails or runs out of memory."""
+    colours) and the property `density` (Eq. 5's d_i). MeshError if Poisson fails or runs out of memory.
+
+    `threads`: PoissonRecon's own thread pool (0: all cores). One thread gives the same mesh on every run and
+    avoids a crash PoissonRecon's threads have at random (Open3D#6828, PoissonRecon#298: seen twice here in the
+    live mesher); several give run-to-run differences of a few vertices and 1.2-1.3x the speed at depth 8 on 2 cores."""
     if cloud.normals is None:
         raise ValueError("Poisson needs normals")
     pcd = to_open3d(cloud.points)
@@ -82,7 +86,8 @@ def create_from_point_cloud_poisson(cloud: Cloud, depth: int, scale: float = 1.1
     try:
         mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
             pcd, depth=int(depth), width=0, scale=float(scale), linear_fit=bool(linear_fit),
-            samples_per_node=float(samples_per_node), point_weight=float(point_weight))
+            samples_per_node=float(samples_per_node), point_weight=float(point_weight),
+            n_threads=int(threads) if threads > 0 else -1)
     except MemoryError as exc:
         raise MeshError(f"Poisson depth {depth} ran out of memory: use fast mode (no --paper) or a lower "
                         "mesh.poisson_depth") from exc

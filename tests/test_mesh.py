@@ -195,6 +195,15 @@ def sphere_cloud(n: int, radius: float, seed: int = 0) -> Cloud:
     return Cloud(d * radius, np.full((n, 3), 200, np.uint8), d)
 
 
+def test_poisson_on_one_thread_gives_the_same_mesh_every_run():
+    """`mesh.poisson_threads` 1: PoissonRecon's result is the same to the bit on every run (on its thread pool, the
+    vertices of three runs of this sphere differed in the 5th decimal of their sum, every time tried)."""
+    c = sphere_cloud(30_000, 1.0)
+    a, b = (create_from_point_cloud_poisson(c, 6, threads=1) for _ in range(2))
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.triangles, b.triangles)
+    assert np.array_equal(a.properties["density"], b.properties["density"])
+
+
 def test_poisson_recovers_a_sphere_with_densities():
     mesh = create_from_point_cloud_poisson(sphere_cloud(20_000, 1.0), depth=7)
     r = np.linalg.norm(mesh.vertices, axis=1)

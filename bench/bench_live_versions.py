@@ -1,0 +1,139 @@
+"""Benchmark: what the versions `limrsf live` makes while scanning cost, and how they score against the truth.
+
+Each synthetic session is replayed once on its sensor clock (`run_live`, not serving) and every map snapshot the
+mesher is given is kept. Each snapshot is then meshed, one at a time in this process (one OpenMP thread, as the
+mesher has), with three settings:
+- `before`: the versions' settings before map normals: normals estimated and oriented towards the trajectory,
+  Poisson cell 0.12 m, the mesh section's 0.05 m voxel filter (`live.map_normals=false`, `live.fast_cell_m=0.12`,
+  `live.fast_voxel_m=0`);
+- `now`: the defaults (`limrsf.live.loop.version_config`): the map's own normals, `live.fast_cell_m`,
+  `live.fast_voxel_m`;
+- `last`: what the last version of a run is meshed with (the mesh section, as `limrsf mesh` on colored.ply beside
+  poses.tum).
+Scored with limrsf.eval.blindspot_truth against the session's truth, the mesh put in the truth's frame by the run's
+trajectory aligned to the true one (as ATE is taken); the trajectory estimated normals face is the run's whole one.
+Printed: per session, the mean F1 over its snapshots and the mean seconds per version, per setting. Seeds 101 and
+0 (its 30 s walk) tuned `live.fast_cell_m` and `live.fast_voxel_m`; the others are held out.
+
+    .venv/bin/python bench/bench_live_versions.py [--seeds 101,0:30,100,102,103]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # the mesher's one thread; before Open3D starts any
+
+import numpy as np
+
+from common import cached_session, load_line, machine_line  # bench/ is on sys.path when run as a script
+
+TUNING = {"101", "0:30"}
+
+
+def _snapshots(session: Path, cfg, keep: Path) -> Path:
+    """Replay `session` at 1x; copy every map snapshot the mesher is given into `keep`; the run's poses.tum."""
+    from limrsf.live import loop
+
+    submit = loop.Mesher.submit
+
+    def keeping(self, job):
+        shutil.copy(job.cloud, keep / f"snap_{job.version:03d}.ply")
+        return submit(self, job)
+
+    loop.Mesher.submit = keeping
+    try:
+        loop.run_live(session, session / "gt" / "camera.yaml", session / "gt" / "extrinsics.yaml", cfg,
+                      out=keep / "out", show_status=False)
+    finally:
+        loop.Mesher.submit = submit
+    return keep / "out" / "poses.tum"
+
+
+def _settings(cfg) -> dict:
+    """name -> (configuration, use the trajectory for normals)."""
+    from limrsf.config import apply_overrides
+    from limrsf.live.loop import version_config
+
+    before = apply_overrides(cfg, {"live": {"map_normals": False, "fast_cell_m": 0.12, "fast_voxel_m": 0.0}}, "bench")
+    return {"before": (version_config(before, False), True), "now": (version_config(cfg, False), not cfg.live.map_normals),
+            "last": (version_config(cfg, True), True)}
+
+
+def _score(session: Path, snaps: list[Path], poses: Path, cfg, use_traj: bool, work: Path) -> tuple[float, float]:
+    from limrsf.eval.blindspot_truth import read_blindspot_truth, score_blind_vertices
+    from limrsf.eval.map_accuracy import absolute_trajectory_error
+    from limrsf.mesh.io import read_mesh_ply
+    from limrsf.mesh.pipeline import mesh_cloud
+    from limrsf.trajectory import read_tum
+
+    truth = read_blindspot_truth(session)
+    traj = read_tum(poses)
+    _, T = absolute_trajectory_error(traj, read_tum(session / "gt" / "trajectory.tum"))
+    f1, secs = [], []
+    for s in snaps:
+        t = time.monotonic()
+        res = mesh_cloud(s, work, cfg, show_progress=False, trajectory=traj if use_traj else None)
+        secs.append(time.monotonic() - t)
+        m = read_mesh_ply(res.files["mesh_simplified.ply"])
+        f1.append(score_blind_vertices(m.vertices @ T[:3, :3].T + T[:3, 3], m.properties["blind"] > 0, truth).f1)
+    return float(np.mean(f1)), float(np.mean(secs))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="101,0:30,100,102,103",
+                    help="small-room seeds, comma-separated; SEED:S simulates an S-second walk")
+    args = ap.parse_args()
+    from limrsf.config import Config
+
+    print(machine_line())
+    cfg = Config()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for spec in args.seeds.split(","):
+            seed, _, dur = spec.partition(":")
+            scfg, name = cfg, f"small-{seed}"
+            if dur:
+                scfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, small_duration_s=float(dur)))
+                name += f"-{float(dur):g}s"
+            session = cached_session(name, scfg, int(seed), True)
+            keep = Path(tmp) / name
+            keep.mkdir()
+            poses = _snapshots(session, cfg, keep)
+            snaps = sorted(keep.glob("snap_*.ply"))
+            row = {"seed": spec, "role": "tuning" if spec in TUNING else "held out", "n": len(snaps)}
+            for label, (vcfg, use_traj) in _settings(cfg).items():
+                row[label] = _score(session, snaps, poses, vcfg, use_traj, keep / label)
+            rows.append(row)
+            print(f"  {spec}: {row}", file=sys.stderr, flush=True)
+    print()
+    print(f"small room; versions' settings now: map normals {cfg.live.map_normals}, Poisson cell "
+          f"{cfg.live.fast_cell_m} m, voxel {cfg.live.fast_voxel_m} m; the last version's: cell {cfg.mesh.fast_cell_m} m, "
+          f"voxel {cfg.mesh.fast_voxel_size_m} m")
+    print()
+    print("| seed | role | snapshots | truth F1 before / now / last | s per version before / now / last |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        f = " / ".join(f"{r[k][0]:.3f}" for k in ("before", "now", "last"))
+        s = " / ".join(f"{r[k][1]:.2f}" for k in ("before", "now", "last"))
+        print(f"| {r['seed'].replace(':', ' (') + (' s walk)' if ':' in r['seed'] else '')} | {r['role']} | {r['n']} | {f} | {s} |")
+    held = [r for r in rows if r["role"] == "held out"]
+    if held:
+        gain = np.mean([r["now"][0] - r["before"][0] for r in held])
+        speed = np.mean([r["before"][1] / r["now"][1] for r in held])
+        print()
+        print(f"held out: truth F1 now - before {gain:+.3f} (mean); before / now time per version x{speed:.2f} (mean)")
+    print(load_line())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
