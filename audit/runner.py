@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -109,9 +109,13 @@ def run_audit(sessions: Iterable[str | Path], out: str | Path, cfg: Config | Non
     `scheduler`: the address of an existing Dask scheduler (tcp://HOST:8786), used as it is; else a LocalCluster
     of `workers` processes (default: one per core) with one thread each; `workers=0`: no Dask, one session after
     another in this process. `camera`/`extrinsics`: the calibration of sessions without calibration captures.
-    `views`: camera frames rendered per session for the image-similarity table.
+    `views`: camera frames rendered per session for the image-similarity table. Poisson runs on one thread per
+    task (`mesh.poisson_threads` 0 taken as 1): the sessions already run side by side, and one thread makes a
+    session's results the same to the bit wherever and however often it runs.
     """
     cfg = cfg or Config()
+    if cfg.mesh.poisson_threads == 0:
+        cfg = replace(cfg, mesh=replace(cfg.mesh, poisson_threads=1))
     t0 = time.monotonic()
     if workers is not None and workers < 0:
         raise ConfigError(f"--workers {workers}: give 0 (no Dask) or more")

@@ -29,17 +29,9 @@ from limrsf.config import Config
 
 CFG = replace(Config(), fusion=replace(Config().fusion, voxel_size_m=0.1))
 GOOD = ("a-truth", "b-odometry")
-# Outputs of the stages before the mesh: deterministic, so byte-equal wherever they were made.
-EXACT_FILES = ("scan_000.ply", "colored.ply", "poses.tum")
-# The mesh stage is not bit-reproducible (Poisson and its simplification vary by a few vertices from run to run,
-# in one process with one thread too): measured on this room, two runs differ by 1-2 of 13,800 blind vertices, by
-# < 0.001 in the truth F1, by 0.005 in SSIM of the mesh rendered at a camera pose. The results must agree within 4x
-# that spread, far below what a different configuration or input moves them by (a 0.05 m voxel: F1 0.72 vs 0.60).
-REL_TOL, ABS_TOL = 0.01, 0.02
-# The blind-spot scores against the truth move more: Open3D's Poisson on a worker's one OpenMP thread (the Dask
-# nanny sets OMP_NUM_THREADS=1) differs by a few vertices from the reference's two, and a blind vertex more or
-# less near the truth's edge moves precision. Measured up to 0.027 (a CI run); other metrics stay within ABS_TOL.
-TRUTH_ABS_TOL = 0.05
+# Every output is deterministic (the audit runs Poisson on one thread: mesh.poisson_threads), so byte-equal
+# wherever it was made, and every metric equal.
+EXACT_FILES = ("scan_000.ply", "colored.ply", "poses.tum", "mesh/mesh_full.ply", "mesh/mesh_simplified.ply")
 
 
 def _strip(session_yaml: Path, keys: tuple[str, ...]) -> None:
@@ -106,8 +98,7 @@ def assert_same_results(ours: Path, theirs: Path, name: str) -> None:
             a = {k: v for k, v in a.items() if not k.startswith("seconds.")}
             b = {k: v for k, v in b.items() if not k.startswith("seconds.")}
         assert a.keys() == b.keys(), (name, doc, a.keys() ^ b.keys())
-        off = {k: (a[k], b[k]) for k in a if not math.isclose(
-            a[k], b[k], rel_tol=REL_TOL, abs_tol=TRUTH_ABS_TOL if ".truth_" in k or k.startswith("truth_") else ABS_TOL)}
+        off = {k: (a[k], b[k]) for k in a if a[k] != b[k] and not (math.isnan(a[k]) and math.isnan(b[k]))}
         assert not off, (name, doc, off)
 
 
