@@ -21,7 +21,7 @@ import os
 import socket
 import struct
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from limrsf.drivers.ouster_meta import OusterMeta, meta_to_json, parse_meta
@@ -94,6 +94,9 @@ class OusterLive:
         self.stats = LiveStats()
         self._closed = False
         self.gone = False  # set when no packet came for settings.timeout_s
+        # Called with (host stamp ns, payload) for each lidar packet as `packets()` receives it, before frame
+        # assembly, in the thread that reads them: how a recorder keeps the raw stream (drivers.recorder).
+        self.on_packet: Callable[[int, bytes], None] | None = None
         configure = meta is None if configure is None else configure
         try:
             if configure:
@@ -180,7 +183,10 @@ class OusterLive:
                         n += 1
                         if n % 1024 == 0:  # two syscalls and a lock: now and then, not per packet
                             self._count_drops()
-                        yield int(pkt.host_timestamp), bytes(pkt.buf)
+                        stamp, payload = int(pkt.host_timestamp), bytes(pkt.buf)
+                        if self.on_packet is not None:
+                            self.on_packet(stamp, payload)
+                        yield stamp, payload
                 elif ev.type == ClientEventType.PollTimeout:
                     self._count_drops()
                     if time.monotonic() - last > self.settings.timeout_s:

@@ -1,32 +1,38 @@
 """The session recorder: both live sensors into a session folder, with a live status line.
 
-The LiDAR's packets are written to `lidar.pcap` as they arrive (host receive stamps), and assembled on the way so
-that frames, dropped packets and incomplete frames are counted. Camera frames are written as PNGs by a small pool
-of writer threads; when the disk cannot keep up, frames are dropped and counted rather than stalling the camera.
-Ctrl-C (or SIGTERM, under `stop_on_signals`), the duration, or a sensor that goes silent all end the recording
-the same way: every thread stops, everything received is flushed, `frames.csv` and `session.yaml` are written
-last, and the folder is a valid session.
+`SessionWriter` is the folder being written, fed by the threads that receive: the LiDAR's packets go to
+`lidar.pcap` as they arrive (host receive stamps, before frame assembly), camera frames to PNGs through a small
+pool of writer threads; when the disk cannot keep up, frames are dropped and counted rather than stalling the
+camera. `record_session` (`limrsf record`) drives one with the sensors alone, assembling frames on the way so that
+dropped packets and incomplete frames are counted; `limrsf live` drives one from its LiveSource
+(`LiveSource.record`) while it maps. Ctrl-C (or SIGTERM, under `stop_on_signals`), the duration, or a sensor that
+goes silent all end the recording the same way: every thread stops, everything received is flushed, `frames.csv`
+and `session.yaml` are written last, and the folder is a valid session.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import signal
+import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from limrsf.drivers.ouster_live import OusterLive
 from limrsf.drivers.ouster_meta import write_meta
-from limrsf.drivers.ouster_packets import AssemblyStats, assemble_frames
+from limrsf.drivers.ouster_packets import AssemblyStats, decode_packets, packet_layout
 from limrsf.drivers.pcap_io import PcapWriter
 from limrsf.config import Config
-from limrsf.errors import OutputError
+from limrsf.errors import LimrsfError, OutputError
 from limrsf.fileio import make_dir
 from limrsf.frames import CameraFrame
 from limrsf.session import image_name, write_frames_csv, write_image, write_session_yaml
@@ -114,19 +120,31 @@ class RecordResult:
                 f"({st.camera_dropped} dropped), {st.elapsed_s:.1f} s; stopped: {self.stop_reason}"]
 
 
-class _Camera:
-    """The camera side: frames to PNGs through a bounded pool of writers."""
+def _lower_priority(nice: int) -> None:
+    """Lower the calling thread's CPU priority by `nice` (Linux schedules threads apart; elsewhere not done, since
+    it would lower the whole process)."""
+    if nice > 0 and sys.platform.startswith("linux"):
+        tid = threading.get_native_id()
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
 
-    def __init__(self, source: Any, folder: Path, writers: int, queue: int) -> None:
-        self.source, self.folder = source, folder
-        self.pool = ThreadPoolExecutor(max_workers=writers, thread_name_prefix="png")
+
+class _Camera:
+    """The camera side: frames to PNGs through a bounded pool of writers (`offer`, from the camera's thread), their
+    CPU priority lowered by `nice`."""
+
+    def __init__(self, folder: Path, writers: int, queue: int, nice: int = 0) -> None:
+        self.folder = folder
+        self.pool = ThreadPoolExecutor(max_workers=writers, thread_name_prefix="png", initializer=_lower_priority,
+                                       initargs=(nice,))
         self.slots = threading.BoundedSemaphore(queue)
         self.records: list[dict[str, Any]] = []
         self.lock = threading.Lock()
+        self.closed = False
+        self.submitted = 0  # the next image's index
         self.written = 0
         self.bytes = 0
         self.dropped = 0
-        self.error: BaseException | None = None
 
     def _write(self, index: int, frame: CameraFrame) -> None:
         try:
@@ -142,28 +160,169 @@ class _Camera:
         finally:
             self.slots.release()
 
-    def run(self, stop: threading.Event, timeout_s: float) -> None:
-        index = 0
-        try:
-            for frame in self.source.frames(timeout_s):
-                if stop.is_set():
-                    break
-                if not self.slots.acquire(blocking=False):
-                    self.dropped += 1
-                    continue
-                self.pool.submit(self._write, index, frame)
-                index += 1
-        except BaseException as exc:  # noqa: BLE001 - reported by the recorder's main loop
-            self.error = exc
-        finally:
-            stop.set()
+    def offer(self, frame: CameraFrame) -> None:
+        """Queue `frame` for writing as the next image, or drop and count it when every writer slot is taken;
+        never waits. Ignored once `finish` has begun."""
+        if not self.slots.acquire(blocking=False):
+            self.dropped += 1
+            return
+        with self.lock:
+            if self.closed:
+                self.slots.release()
+                return
+            self.pool.submit(self._write, self.submitted, frame)
+            self.submitted += 1
 
     def finish(self) -> None:
+        with self.lock:
+            self.closed = True
         self.pool.shutdown(wait=True)
         write_frames_csv(self.folder / "frames.csv", sorted(self.records, key=lambda r: r["index"]))
 
 
 PCAP_RECORD_OVERHEAD = 16 + 42  # pcap record header + Ethernet/IPv4/UDP headers, bytes
+
+
+class SessionWriter:
+    """One session folder written while the sensors stream, from the threads that receive them.
+
+    `packet(host_ns, payload)` takes each LiDAR packet as it is received (before frame assembly: a frame the
+    consumer drops is still recorded) into `lidar.pcap`, in writes of LIDAR_WRITE_BATCH packets; `image(frame)`
+    each camera frame, as a PNG through `_Camera`'s bounded pool of writers (`image_nice`: their CPU priority
+    lowered, for a caller whose own work comes first: frames are then dropped and counted, as when the disk is
+    slow, rather than taking the CPU from it). `end_lidar()` writes the last packets and closes the pcap (complete
+    and valid from then on; later packets are not taken); `finish(reason)` ends the camera's side too and writes
+    frames.csv, session.yaml (with `stop_reason`) last, and provenance.toml (`cfg`, `inputs`, `stage`). Both are
+    idempotent and safe from any thread. Refuses a folder that already holds a session.
+    """
+
+    def __init__(self, out: str | Path, lidar: OusterLive, camera: Any | None, created_by: str, stage: str,
+                 cfg: Config | None = None, inputs: Iterable[str | Path | None] = (), image_writers: int = 2,
+                 image_queue: int = 16, image_nice: int = 0) -> None:
+        out = Path(out)
+        if (out / "session.yaml").exists():
+            raise OutputError("already holds a session; choose another folder", out)
+        make_dir(out / "camera")
+        write_meta(out / "lidar.json", lidar.meta)
+        self.out, self.lidar, self.camera = out, lidar, camera
+        self.created_by, self.stage, self.cfg, self.inputs = created_by, stage, cfg, tuple(inputs)
+        self.cam = _Camera(out / "camera", image_writers, image_queue, image_nice) if camera is not None else None
+        self.packets = 0
+        self.frames = 0  # frames in lidar.pcap, as assemble_frames (and so any reader of it) splits them
+        self._frame_id: int | None = None
+        self._batch: list[bytes] = []
+        self._stamps: list[int] = []
+        self._lock = threading.Lock()
+        self._stack = contextlib.ExitStack()
+        self._pcap: PcapWriter | None = self._stack.enter_context(PcapWriter(out / "lidar.pcap"))
+        self.started = time.monotonic()
+        self.ended: float | None = None
+        self._finishing = False
+        self.status_at_finish: RecordStatus | None = None
+
+    # ---- fed from the receiving threads ----------------------------------------------------------------------
+    def packet(self, host_ns: int, payload: bytes) -> None:
+        """One LiDAR packet as received (host stamp ns, UDP payload)."""
+        with self._lock:
+            if self._pcap is None:
+                return
+            self._batch.append(payload)
+            self._stamps.append(host_ns)
+            self.packets += 1
+            if len(self._batch) >= LIDAR_WRITE_BATCH:
+                self._flush()
+
+    def image(self, frame: CameraFrame) -> None:
+        """One camera frame as received: written, or dropped and counted when the writers are behind."""
+        if self.cam is not None:
+            self.cam.offer(frame)
+
+    def _flush(self) -> None:
+        if not self._batch:
+            return
+        batch, stamps, self._batch, self._stamps = self._batch, self._stamps, [], []
+        size = len(batch[0])
+        if all(len(p) == size for p in batch):  # as always from one sensor: one copy, for the file and the count
+            batch = np.frombuffer(b"".join(batch), np.uint8).reshape(len(batch), size)
+        self._pcap.write(batch, stamps, dst_port=self.lidar.settings.lidar_port)
+        self._count_frames(batch)
+
+    def _count_frames(self, batch: np.ndarray | list[bytes]) -> None:
+        """Frames started in `batch`: a new frame where the frame id moves forward, a packet behind the current
+        frame is a late one (the rule of `assemble_frames`); packets it cannot decode are left to it to report."""
+        try:
+            lay = packet_layout(self.lidar.meta)
+            if not isinstance(batch, np.ndarray):
+                good = [p for p in batch if len(p) == lay.size]
+                batch = np.frombuffer(b"".join(good), np.uint8).reshape(len(good), lay.size)
+            if len(batch) == 0 or batch.shape[1] != lay.size:
+                return
+            fid = decode_packets(batch, self.lidar.meta, fields=(), check_ids=False)["frame_id"].astype(np.int64)
+        except LimrsfError:
+            return
+        wrap = 1 << lay.frame_id_bits
+        for f in fid[np.r_[0, np.flatnonzero(np.diff(fid)) + 1]].tolist():  # the first packet of each run
+            if self._frame_id is None or 0 < (f - self._frame_id) % wrap < wrap // 2:
+                self.frames += 1
+                self._frame_id = f
+
+    # ---- the end -----------------------------------------------------------------------------------------------
+    def end_lidar(self) -> None:
+        """The LiDAR stream ended: its last packets written and lidar.pcap closed, kept whatever happened."""
+        with self._lock:
+            if self._pcap is None:
+                return
+            try:
+                self._flush()
+            finally:
+                self._pcap = None
+                self._stack.__exit__(None, None, None)  # what was written is kept, even after a failed write
+
+    def finish(self, reason: str) -> RecordStatus:
+        """End the recording (`end_lidar`, the image writers drained) and write frames.csv, session.yaml saying
+        `reason`, and provenance.toml; the final status. Once only: later calls return the same status."""
+        with self._lock:
+            if self._finishing:
+                return self.status_at_finish or self.status()
+            self._finishing = True  # a second caller does not write the session again
+        self.end_lidar()
+        if self.cam is not None:
+            self.cam.finish()
+        self.ended = time.monotonic()
+        status = self.status_at_finish = self.status()
+        lidar, stats = self.lidar, self.lidar.stats.assembly
+        camera = self.camera
+        write_session_yaml(self.out, {
+            "created_by": self.created_by,
+            "stop_reason": reason,
+            "lidar": {"pcap": "lidar.pcap", "meta": "lidar.json", "frames": self.frames, "host": lidar.hostname,
+                      "lidar_mode": lidar.meta.lidar_mode, "udp_profile": lidar.meta.udp_profile_lidar,
+                      "sensor": lidar.meta.prod_line, "packets": self.packets,
+                      "dropped_packets": stats.dropped_packets, "socket_dropped": lidar.stats.socket_dropped,
+                      "buffer_dropped": lidar.stats.buffer_dropped,
+                      "socket_buffer_bytes": lidar.stats.socket_buffer_bytes,
+                      "incomplete_frames": stats.frames - stats.complete_frames},
+            "camera": {"folder": "camera", "frames": status.camera_frames, "dropped": status.camera_dropped,
+                       **({"info": _plain(camera.info.as_dict()), "stats": camera.stats.as_dict()}
+                          if camera is not None else {})},
+            "duration_s": round(status.elapsed_s, 3),
+        })
+        _write_provenance(self.out, self.cfg, self.inputs, lidar, camera, self.stage)
+        return status
+
+    def status(self) -> RecordStatus:
+        """What was recorded so far (the LiDAR's dropped packets as its assembler counts them)."""
+        from limrsf.drivers.ouster_packets import packet_size
+
+        cam = self.cam
+        used = self.packets * (packet_size(self.lidar.meta) + PCAP_RECORD_OVERHEAD) + (cam.bytes if cam else 0)
+        return RecordStatus(
+            elapsed_s=(self.ended or time.monotonic()) - self.started, lidar_packets=self.packets,
+            lidar_frames=self.frames,
+            lidar_dropped=self.lidar.stats.assembly.dropped_packets,  # socket and queue losses show up here too
+            camera_frames=cam.written if cam else 0, camera_dropped=cam.dropped if cam else 0,
+            disk_bytes=used, disk_free_bytes=shutil.disk_usage(self.out).free,
+        )
 
 
 def record_session(
@@ -184,99 +343,71 @@ def record_session(
     `camera` is a started-or-not CameraSource (see `drivers.camera_source`), or None for a LiDAR-only session.
     `cfg` and `inputs` (a metadata file given) go into the session's provenance.toml with the sensors' settings.
     """
-    out = Path(out)
-    if (out / "session.yaml").exists():
-        raise OutputError("already holds a session; choose another folder", out)
-    make_dir(out / "camera")
-    write_meta(out / "lidar.json", lidar.meta)
+    writer = SessionWriter(out, lidar, camera, "limrsf record", "record", cfg, inputs, image_writers, image_queue)
     stop = stop_event or threading.Event()
-    stats = AssemblyStats()
-    counts = {"packets": 0, "frames": 0}
-    lidar_error: list[BaseException] = []
-    t0 = time.monotonic()
+    errors: dict[str, BaseException] = {}
 
-    def lidar_loop(writer: PcapWriter) -> None:
-        batch: list[bytes] = []
-        stamps: list[int] = []
-
-        def tee():
-            for host_ns, payload in lidar.packets():
-                batch.append(payload)
-                stamps.append(host_ns)
-                counts["packets"] += 1
-                if len(batch) >= LIDAR_WRITE_BATCH:
-                    writer.write(batch, stamps, dst_port=lidar.settings.lidar_port)
-                    batch.clear()
-                    stamps.clear()
-                yield payload
+    def lidar_loop() -> None:
+        try:  # frames assembled only to count dropped packets and incomplete frames
+            for _ in lidar.frames(batch=LIDAR_WRITE_BATCH):
                 if stop.is_set():
-                    return
-
-        try:
-            for _ in assemble_frames(tee(), lidar.meta, stats, batch=LIDAR_WRITE_BATCH):
-                counts["frames"] += 1
-        except BaseException as exc:  # noqa: BLE001 - reported by the main loop
-            lidar_error.append(exc)
-        finally:
-            if batch:
-                writer.write(batch, stamps, dst_port=lidar.settings.lidar_port)
-            stop.set()
-
-    cam = _Camera(camera, out / "camera", image_writers, image_queue) if camera is not None else None
-    status = RecordStatus()
-    reason = "stopped"
-    with PcapWriter(out / "lidar.pcap") as writer:
-        threads = [threading.Thread(target=lidar_loop, args=(writer,), name="lidar", daemon=True)]
-        if cam is not None:
-            camera.start()
-            threads.append(threading.Thread(target=cam.run, args=(stop, camera_timeout_s), name="camera", daemon=True))
-        for th in threads:
-            th.start()
-        try:
-            while not stop.is_set():
-                stop.wait(STATUS_INTERVAL_S)
-                status = _snapshot(t0, counts, stats, lidar, cam, out)
-                if on_status:
-                    on_status(status)
-                if duration_s is not None and status.elapsed_s >= duration_s:
-                    reason = f"duration {duration_s:g} s reached"
                     break
-        except KeyboardInterrupt as exc:
-            reason = getattr(exc, "reason", "interrupted (Ctrl-C)")
+        except BaseException as exc:  # noqa: BLE001 - reported by the main loop
+            errors["lidar"] = exc
+        finally:
+            writer.end_lidar()
+            stop.set()
+
+    def camera_loop() -> None:
+        try:
+            for frame in camera.frames(camera_timeout_s):
+                if stop.is_set():
+                    break
+                writer.image(frame)
+        except BaseException as exc:  # noqa: BLE001 - reported by the main loop
+            errors["camera"] = exc
         finally:
             stop.set()
-            lidar.stop()
-            if camera is not None:
-                camera.stop()
-            for th in threads:
-                th.join(timeout=10.0)
-    if cam is not None:
-        cam.finish()
+
+    reason = "stopped"
+    lidar.on_packet = writer.packet
+    threads = [threading.Thread(target=lidar_loop, name="lidar", daemon=True)]
+    if camera is not None:
+        camera.start()
+        threads.append(threading.Thread(target=camera_loop, name="camera", daemon=True))
+    for th in threads:
+        th.start()
+    try:
+        while not stop.is_set():
+            stop.wait(STATUS_INTERVAL_S)
+            status = writer.status()
+            if on_status:
+                on_status(status)
+            if duration_s is not None and status.elapsed_s >= duration_s:
+                reason = f"duration {duration_s:g} s reached"
+                break
+    except KeyboardInterrupt as exc:
+        reason = getattr(exc, "reason", "interrupted (Ctrl-C)")
+    finally:
+        stop.set()
+        lidar.stop()
+        if camera is not None:
+            camera.stop()
+        for th in threads:
+            th.join(timeout=10.0)
+        lidar.on_packet = None
     if lidar.gone:
         reason = f"LiDAR went silent: {lidar.gone_message}"
-    elif lidar_error:
-        reason = f"LiDAR failed: {lidar_error[0]}"
-    elif cam is not None and cam.error is not None:
-        reason = f"camera stopped: {cam.error}"
-    status = _snapshot(t0, counts, stats, lidar, cam, out)
-    write_session_yaml(out, {
-        "created_by": "limrsf record",
-        "stop_reason": reason,
-        "lidar": {"pcap": "lidar.pcap", "meta": "lidar.json", "frames": counts["frames"], "host": lidar.hostname,
-                  "lidar_mode": lidar.meta.lidar_mode, "udp_profile": lidar.meta.udp_profile_lidar,
-                  "sensor": lidar.meta.prod_line, "packets": counts["packets"],
-                  "dropped_packets": stats.dropped_packets, "socket_dropped": lidar.stats.socket_dropped,
-                  "buffer_dropped": lidar.stats.buffer_dropped, "socket_buffer_bytes": lidar.stats.socket_buffer_bytes,
-                  "incomplete_frames": stats.frames - stats.complete_frames},
-        "camera": {"folder": "camera", "frames": status.camera_frames, "dropped": status.camera_dropped,
-                   **({"info": _plain(camera.info.as_dict()), "stats": camera.stats.as_dict()} if camera is not None else {})},
-        "duration_s": round(status.elapsed_s, 3),
-    })
-    _write_provenance(out, cfg, inputs, lidar, camera)
-    return RecordResult(out, status, reason, stats)
+    elif "lidar" in errors:
+        reason = f"LiDAR failed: {errors['lidar']}"
+    elif "camera" in errors:
+        reason = f"camera stopped: {errors['camera']}"
+    status = writer.finish(reason)
+    return RecordResult(writer.out, status, reason, lidar.stats.assembly)
 
 
-def _write_provenance(out: Path, cfg: Config | None, inputs, lidar: OusterLive, camera: Any | None) -> None:
+def _write_provenance(out: Path, cfg: Config | None, inputs, lidar: OusterLive, camera: Any | None,
+                      stage: str) -> None:
     from dataclasses import asdict
 
     from limrsf.provenance import write_provenance
@@ -286,7 +417,7 @@ def _write_provenance(out: Path, cfg: Config | None, inputs, lidar: OusterLive, 
     settings = getattr(camera, "settings", None)
     if settings is not None:
         params.update({f"camera_{k}": v for k, v in asdict(settings).items()})
-    write_provenance(out, cfg, inputs, stage="record", parameters=params)
+    write_provenance(out, cfg, inputs, stage=stage, parameters=params)
 
 
 def device_settings(cfg: Config, timestamp_mode: str | None = None, exposure_us: float | None = None,
@@ -332,16 +463,3 @@ def _plain(v: Any) -> Any:
     if hasattr(v, "item"):
         return v.item()
     return str(v)
-
-
-def _snapshot(t0, counts, stats: AssemblyStats, lidar: OusterLive, cam: _Camera | None, out: Path) -> RecordStatus:
-    from limrsf.drivers.ouster_packets import packet_size
-
-    used = counts["packets"] * (packet_size(lidar.meta) + PCAP_RECORD_OVERHEAD) + (cam.bytes if cam else 0)
-    free = shutil.disk_usage(out).free
-    return RecordStatus(
-        elapsed_s=time.monotonic() - t0, lidar_packets=counts["packets"], lidar_frames=counts["frames"],
-        lidar_dropped=stats.dropped_packets,  # socket and queue losses show up here too: not added twice
-        camera_frames=cam.written if cam else 0, camera_dropped=cam.dropped if cam else 0,
-        disk_bytes=used, disk_free_bytes=free,
-    )

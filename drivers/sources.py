@@ -19,7 +19,8 @@ cached, and a bag's images are cheapest asked for in increasing index order.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+import sys
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, overload, runtime_checkable
 
@@ -30,9 +31,11 @@ from limrsf.errors import BagError, InputError, PcapError, SessionError
 from limrsf.frames import CameraFrame, LidarFrame
 
 if TYPE_CHECKING:
+    from limrsf.config import Config
     from limrsf.drivers.camera_source import CameraSettings, CameraSource
     from limrsf.drivers.ouster_live import LiveSettings, OusterLive
     from limrsf.drivers.ouster_meta import OusterMeta
+    from limrsf.drivers.recorder import SessionWriter
 
 
 @runtime_checkable
@@ -278,7 +281,8 @@ class LiveSource(FrameSource):
     them). Each stream can be read once, from one thread each (a recorder's pattern); `stop()` ends both.
 
     Each stream ends with a LimrsfError when its device goes silent (`OusterLive.frames`, `CameraSource.frames`
-    after `camera_timeout_s`), and quietly after `stop()`.
+    after `camera_timeout_s`), and quietly after `stop()`. After `record(folder)`, both streams are also written
+    into a session folder as they are received (`recording`, a drivers.recorder.SessionWriter).
     """
 
     def __init__(self, lidar: OusterLive, camera: CameraSource, camera_timeout_s: float = 2.0) -> None:
@@ -287,12 +291,37 @@ class LiveSource(FrameSource):
         self.path = lidar.hostname
         self.meta = lidar.meta
         self.camera_timeout_s = camera_timeout_s
+        self.recording: SessionWriter | None = None
+
+    def record(self, folder: str | Path, created_by: str, stage: str, cfg: Config | None = None,
+               inputs: Iterable[str | Path | None] = (), image_nice: int = 19) -> SessionWriter:
+        """Write the streams into the session folder `folder` as `limrsf record` does, from here on: each LiDAR
+        packet as the sensor's reader receives it (before frame assembly, so a frame its consumer drops is still
+        recorded), each camera frame as it is read. The images are encoded at a CPU priority lowered by
+        `image_nice` (19: only on CPU time nothing else wants), so that the consumer's work comes first: the live
+        loop's per-frame time on 2 busy cores (the live rig test, recording on and off in alternate windows) rose
+        37% at 0, 10% at 10 and 3% at 19, while 0%, 0-7% and 3-22% of the images were dropped (counted in
+        session.yaml); the LiDAR's packets cost nothing measurable. The LiDAR stream's end closes the pcap; the caller ends the
+        recording with `recording.finish(reason)` (session.yaml, provenance)."""
+        from limrsf.drivers.recorder import SessionWriter
+
+        self.recording = SessionWriter(folder, self.lidar, self.camera, created_by, stage, cfg, inputs,
+                                       image_nice=image_nice)
+        self.lidar.on_packet = self.recording.packet
+        return self.recording
 
     def lidar_frames(self) -> Iterator[LidarFrame]:
-        return self.lidar.frames()
+        try:
+            yield from self.lidar.frames()
+        finally:  # the stream ended (the sensor silent, or its reader stopped): the recorded pcap is complete
+            if self.recording is not None:
+                self.recording.end_lidar()
 
     def camera_frames(self) -> Iterator[CameraFrame]:
-        return self.camera.frames(self.camera_timeout_s)
+        for frame in self.camera.frames(self.camera_timeout_s):
+            if self.recording is not None:
+                self.recording.image(frame)
+            yield frame
 
     def stop(self) -> None:
         """Make both streams end at their next poll (safe from another thread)."""
@@ -300,10 +329,17 @@ class LiveSource(FrameSource):
         self.camera.stop()
 
     def close(self) -> None:
+        """Close both devices; a recording not finished yet is finished first, its `stop_reason` the exception
+        being handled if there is one (an error on the way), else "closed"."""
         try:
-            self.camera.close()
+            if self.recording is not None:
+                exc = sys.exc_info()[1]
+                self.recording.finish("closed" if exc is None else f"stopped by an error: {exc!r}")
         finally:
-            self.lidar.close()
+            try:
+                self.camera.close()
+            finally:
+                self.lidar.close()
 
 
 @overload

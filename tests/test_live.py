@@ -349,18 +349,7 @@ def test_silent_lidar_and_lost_track_are_said_and_the_map_kept(small_session, tm
     assert r["updates"] >= 1 and res.report["frames_in"] == 35
 
 
-def test_live_rig_a_pcap_over_udp_and_the_aravis_fake_camera(small_session, tmp_path):
-    """`limrsf live` on live sensors: the session's capture sent over UDP on loopback as the OS0-32 sends it, and
-    Aravis's fake camera. Both streams are read as they come, the LiDAR frames mapped and meshed, and images paired
-    with them once the camera's clock offset is given (the fake camera stamps wall time, the capture its own)."""
-    import time
-
-    from limrsf.camera import CameraModel, write_camera_yaml
-    from limrsf.drivers.ouster import read_frames
-    from limrsf.drivers.ouster_replay import PcapReplayer
-    from limrsf.fusion.deskew import frame_span_ns
-    from limrsf.live import run_live
-
+def _need_aravis() -> None:
     pytest.importorskip("limrsf.drivers.aravis_camera")
     try:
         import gi
@@ -369,20 +358,69 @@ def test_live_rig_a_pcap_over_udp_and_the_aravis_fake_camera(small_session, tmp_
         from gi.repository import Aravis  # noqa: F401
     except (ImportError, ValueError) as exc:
         pytest.skip(f"Aravis 0.8 typelib / PyGObject not importable: {exc}")
-    import socket
 
+
+def _rig(small_session: Path, tmp_path: Path, delay_s: float, rate: float = 1.0, **live) -> tuple[int, Path, Config]:
+    """A free UDP port for the capture sent as the OS0-32 sends it, the fake camera's calibration (512 x 512) and
+    the loop's configuration, the camera's clock offset set for a capture sent from `delay_s` after now at `rate`."""
+    import socket
+    import time
+
+    from limrsf.camera import CameraModel, write_camera_yaml
+    from limrsf.drivers.ouster import read_frames
+    from limrsf.fusion.deskew import frame_span_ns
+
+    _need_aravis()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    camera_yaml = tmp_path / "fake.yaml"  # the fake camera's 512 x 512 images
+    camera_yaml = tmp_path / "fake.yaml"
     write_camera_yaml(camera_yaml, CameraModel(512, 512, 400.0, 400.0, 256.0, 256.0, name="fake"))
-    pcap = small_session / "lidar.pcap"
-    first_ns = frame_span_ns(next(iter(read_frames(pcap))))[0]
-    delay_s = 3.0  # the replayer starts sending this long after now, the loop ready by then
+    first_ns = frame_span_ns(next(iter(read_frames(small_session / "lidar.pcap"))))[0]
     offset_ms = (first_ns - (time.time_ns() + delay_s * 1e9)) / 1e6  # camera (wall) clock -> the capture's clock
-    cfg = _cfg(lidar={"udp_port": port}, live={"update_period_s": 1000.0, "lidar_gone_s": 2.0},
-               fusion={"camera_offset_ms": offset_ms, "max_time_gap_ms": 400.0})
-    with PcapReplayer(pcap, port=port, rate=1.0, start_delay_s=delay_s) as rep:
+    cfg = _cfg(lidar={"udp_port": port}, live={"update_period_s": 1000.0, "lidar_gone_s": 2.0, **live},
+               fusion={"camera_offset_ms": offset_ms if rate == 1.0 else 0.0, "max_time_gap_ms": 400.0})
+    return port, camera_yaml, cfg
+
+
+def _recorded_payloads(session: Path) -> list[bytes]:
+    from limrsf.drivers.pcap_io import read_udp
+
+    return [p for _, _, p in read_udp(session / "lidar.pcap")]
+
+
+def _assert_session_of_the_run(session: Path, r: dict, sent: list[bytes]) -> None:
+    """The session the live loop recorded: every packet sent, in order and byte for byte; replayed, as many LiDAR
+    frames as the loop was given (mapped or dropped); every camera frame the loop got written (or counted as
+    dropped by the image writers); session.yaml saying why the loop stopped. (The packets' host stamps are not
+    compared with the sending pace: the SDK's receive thread stamps a burst alike when it ran late.)"""
+    from limrsf.drivers.sources import open_source
+    from limrsf.session import read_image
+
+    assert r["session"] == str(session)
+    assert _recorded_payloads(session) == sent, "the recorded pcap is not the stream sent"
+    src = open_source(session)
+    info = src.session.info
+    assert info["created_by"] == "limrsf live" and info["stop_reason"] == r["stop_reason"]
+    assert sum(1 for _ in src.lidar_frames()) == info["lidar"]["frames"] == r["frames_in"]
+    assert info["lidar"]["packets"] == len(sent) and info["lidar"]["socket_dropped"] == 0
+    recs = src.session.camera_records()
+    assert len(recs) > 10 and len(recs) + info["camera"]["dropped"] == r["camera_frames_in"], (len(recs), info)
+    assert [x.index for x in recs] == list(range(len(recs))) and read_image(recs[-1].path).shape == (512, 512, 3)
+    assert (session / "provenance.toml").is_file()
+
+
+def test_live_rig_a_pcap_over_udp_and_the_aravis_fake_camera(small_session, tmp_path):
+    """`limrsf live` on live sensors: the session's capture sent over UDP on loopback as the OS0-32 sends it, and
+    Aravis's fake camera. Both streams are read as they come, the LiDAR frames mapped and meshed, and images paired
+    with them once the camera's clock offset is given (the fake camera stamps wall time, the capture its own); both
+    streams recorded into out/session as `limrsf record` records them."""
+    from limrsf.drivers.ouster_replay import PcapReplayer
+    from limrsf.live import run_live
+
+    delay_s = 3.0  # the replayer starts sending this long after now, the loop ready by then
+    port, camera_yaml, cfg = _rig(small_session, tmp_path, delay_s)
+    with PcapReplayer(small_session / "lidar.pcap", port=port, rate=1.0, start_delay_s=delay_s) as rep:
         res = run_live(None, camera_yaml, small_session / "gt" / "extrinsics.yaml", cfg, out=tmp_path / "out",
                        show_status=False, lidar="127.0.0.1", camera_id="fake",
                        lidar_meta=small_session / "lidar.json")
@@ -392,6 +430,117 @@ def test_live_rig_a_pcap_over_udp_and_the_aravis_fake_camera(small_session, tmp_
     assert r["frames_in"] >= n - 2 and r["frames_dropped"] == 0 and r["frames_mapped"] >= n - 4
     assert r["camera_frames_in"] > 10 and r["frames_colored"] > 0.5 * r["frames_mapped"], r
     assert r["updates"] >= 1 and (tmp_path / "out" / "mesh" / "mesh_simplified.glb").is_file()
+    _assert_session_of_the_run(tmp_path / "out" / "session", r, [p for _, p in rep.packets[:rep.sent]])
+    assert f"session recorded in {tmp_path / 'out' / 'session'}" in "\n".join(res.summary_lines())
+
+
+def test_live_rig_records_the_frames_its_queue_drops(small_session, tmp_path):
+    """The capture, cut mid-frame, sent at 4x the sensor's rate to a loop with a one-frame queue: frames are
+    dropped before mapping, yet the session holds every packet sent (the last ones too), and `limrsf live --replay` of it is given as many frames as
+    the live loop was (packets are recorded where the sensor's reader receives them, before frame assembly)."""
+    from limrsf.cli import main
+    from limrsf.drivers.ouster_replay import PcapReplayer
+    from limrsf.drivers.recorder import LIDAR_WRITE_BATCH
+    from limrsf.live import run_live
+
+    delay_s = 3.0
+    port, camera_yaml, cfg = _rig(small_session, tmp_path, delay_s, rate=4.0, queue_frames=1)
+    extrinsics = small_session / "gt" / "extrinsics.yaml"
+    rep = PcapReplayer(small_session / "lidar.pcap", port=port, rate=4.0, start_delay_s=delay_s)
+    del rep.packets[-(LIDAR_WRITE_BATCH // 2 + 5):]  # the capture cut mid-frame, its last packets written at the end
+    with rep:
+        res = run_live(None, camera_yaml, extrinsics, cfg, out=tmp_path / "out", show_status=False,
+                       lidar="127.0.0.1", camera_id="fake", lidar_meta=small_session / "lidar.json")
+    r = res.report
+    assert r["frames_dropped"] > 0, "nothing dropped: the test would not show that dropped frames are recorded"
+    session = tmp_path / "out" / "session"
+    _assert_session_of_the_run(session, r, [p for _, p in rep.packets[:rep.sent]])
+    rc = main(["--quiet", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1000", "live", "--replay",
+               str(session), "--camera-calib", str(camera_yaml), "--extrinsics", str(extrinsics), "--speed", "4",
+               "--out", str(tmp_path / "replayed")])
+    replayed = json.loads((tmp_path / "replayed" / "live_report.json").read_text())
+    assert rc == 0 and replayed["frames_in"] == r["frames_in"] and replayed["session"] is None
+
+
+def test_live_rig_ctrl_c_leaves_a_readable_session(small_session, tmp_path):
+    """`limrsf live --lidar ... --camera fake --out DIR` as a process, SIGINT while the capture is still being sent:
+    exit 0, and DIR/session holds a pcap readable to its end with every packet received up to the stop (a prefix
+    of what was sent), as many frames as session.yaml says, and session.yaml saying it was interrupted."""
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from limrsf.drivers.ouster import read_frames
+    from limrsf.drivers.ouster_replay import PcapReplayer
+    from limrsf.fileio import read_yaml
+    from limrsf.session import open_session
+
+    port, camera_yaml, _ = _rig(small_session, tmp_path, 0.0)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "limrsf", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1000",
+         "--set", f"lidar.udp_port={port}", "live", "--lidar", "127.0.0.1", "--lidar-meta",
+         str(small_session / "lidar.json"), "--camera", "fake", "--camera-calib", str(camera_yaml), "--extrinsics",
+         str(small_session / "gt" / "extrinsics.yaml"), "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rep = PcapReplayer(small_session / "lidar.pcap", port=port, rate=1.0)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "session" / "camera" / "000003.png").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)  # the loop is reading the camera: the LiDAR socket is open
+        rep.start()
+        seen = []
+        for line in proc.stderr:  # the status line, once a second
+            seen.append(line)
+            m = re.search(r"frames (\d+) in", line)
+            if m and int(m.group(1)) >= 10:
+                break
+        proc.send_signal(signal.SIGINT)
+        stdout, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+        rep.stop()
+    assert proc.returncode == 0, "".join(seen) + err
+    r = json.loads((out / "live_report.json").read_text())
+    session = out / "session"
+    info = read_yaml(session / "session.yaml")
+    assert r["stop_reason"] == info["stop_reason"] == "interrupted (Ctrl-C)" and r["session"] == str(session)
+    got = _recorded_payloads(session)
+    assert 0 < len(got) == info["lidar"]["packets"] < len(rep.packets), "not stopped mid-capture, or packets lost"
+    assert got == [p for _, p in rep.packets[:len(got)]]
+    frames = sum(1 for _ in read_frames(session / "lidar.pcap"))  # readable to the end
+    assert frames == info["lidar"]["frames"] and r["frames_in"] <= frames <= r["frames_in"] + 2, (frames, r)
+    assert len(open_session(session).camera_records()) > 0 and f"session recorded in {session}" in stdout
+
+
+def test_live_session_says_the_frames_its_pcap_holds(small_session, tmp_path):
+    """The recording's frame count is of what lidar.pcap holds, packets read or not into frames: a stream stopped
+    40 packets into its third frame, with a late packet of the first among them, is 3 frames, as its reader says
+    (the live loop stops its reader between frames, the packets after the last frame it took still recorded)."""
+    import socket
+
+    from limrsf.drivers.ouster import open_meta_for, read_frames
+    from limrsf.drivers.ouster_live import LiveSettings, OusterLive
+    from limrsf.drivers.pcap_io import read_udp
+    from limrsf.drivers.recorder import SessionWriter
+    from limrsf.session import open_session
+
+    packets = [(t, p) for t, _, p in read_udp(small_session / "lidar.pcap")][: 2 * 64 + 40]
+    packets.insert(2 * 64 + 10, packets[5])  # a late packet of frame 0: discarded by the reader, no new frame
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    meta = open_meta_for(small_session / "lidar.pcap")
+    with OusterLive("127.0.0.1", LiveSettings(lidar_port=port, imu_port=port + 1), meta=meta) as live:
+        writer = SessionWriter(tmp_path / "session", live, None, "test", "test")
+        for t, p in packets:
+            writer.packet(t, p)
+        writer.finish("stopped mid-frame")
+    info = open_session(tmp_path / "session").info
+    assert info["lidar"]["packets"] == len(packets) and info["stop_reason"] == "stopped mid-frame"
+    assert info["lidar"]["frames"] == sum(1 for _ in read_frames(tmp_path / "session" / "lidar.pcap")) == 3
 
 
 def test_live_blind_spots_score_against_the_truth_as_the_batch_does(live_run, small_session, tmp_path):
