@@ -9,7 +9,8 @@ Besides the frame reader (`FrameFeed`) and, for the live rig, the camera reader 
   `live.silent_after_s`: said, and the last mesh stays served;
 - the mesher, a process of its own (`live.mesher`: in this one it starved the mapping): every
   `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh stage (`mesh_cloud`,
-  fast mode, Poisson cell `live.fast_cell_m`; the whole map, or with `live.incremental` only its columns with new
+  fast mode with the map's own normals, Poisson cell `live.fast_cell_m` and voxel filter `live.fast_voxel_m`; the whole
+  map, or with `live.incremental` only its columns with new
   surface: `mesh.blocks`), and the loop publishes the simplified mesh through the
   `limrsf serve` server with header stamp = the sensor time of the newest LiDAR frame in it; the largest blind
   regions go to the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String; the WebXR page
@@ -33,6 +34,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +43,7 @@ import numpy as np
 
 from limrsf import __version__
 from limrsf.config import Config
-from limrsf.errors import ConfigError, FusionError, LimrsfError
+from limrsf.errors import ConfigError, FusionError, LimrsfError, MeshError
 from limrsf.drivers.sources import FrameSource
 from limrsf.fileio import write_text
 from limrsf.live.feed import Arrival, FrameFeed
@@ -50,6 +52,7 @@ from limrsf.live.mesher import MeshDone, MeshJob, Mesher
 from limrsf.trajectory import Trajectory
 
 LIVE_OUTPUTS = ("colored.ply", "poses.tum", "mesh", "live_report.json")
+MESHER_RESTARTS = 3  # a mesher process that died is restarted this often; then the loop stops with a MeshError
 WORK_FOLDER = ".live-updates"  # inside --out: one folder per mesh version, the last one becomes `mesh/`
 
 
@@ -101,6 +104,8 @@ class LiveResult:
             f"{r['peak_rss_mb']:.0f} MB",
         ]
         lines += [f"  blind: {g['text']} ({g['area_m2']:.2f} m^2)" for g in r["blind_regions"]]
+        if r.get("session"):
+            lines.append(f"  session recorded in {r['session']}")
         return lines + [f"  warning: {w}" for w in r["warnings"]]
 
 
@@ -117,6 +122,28 @@ def peak_rss_mb() -> float:
     from limrsf.mesh.pipeline import peak_memory_gb
 
     return 1024.0 * peak_memory_gb()
+
+
+def version_config(cfg: Config, final: bool) -> Config:
+    """The configuration a mesh version is made with: for the versions made while scanning, the live section's
+    coarser Poisson cell and voxel filter (`live.fast_cell_m`, `live.fast_voxel_m`; the support rule's tolerance at
+    least the voxel, as its distances are to the filtered points); the mesh section's own for the last one. Both
+    with Poisson on the mesher's threads (`live.mesher_threads`; one: none of PoissonRecon's random crashes)."""
+    from dataclasses import replace
+
+    m, live = cfg.mesh, cfg.live
+    threads = live.mesher_threads or m.poisson_threads
+    if final:
+        return replace(cfg, mesh=replace(m, poisson_threads=threads))
+    voxel = live.fast_voxel_m or m.fast_voxel_size_m
+    return replace(cfg, mesh=replace(m, fast_cell_m=live.fast_cell_m or m.fast_cell_m, fast_voxel_size_m=voxel,
+                                     support_tolerance_m=max(m.support_tolerance_m, voxel), poisson_threads=threads))
+
+
+def _versions_differ(cfg: Config) -> bool:
+    """Whether a version made while scanning differs from the last one's making (which then follows it)."""
+    fast, last = version_config(cfg, False), version_config(cfg, True)
+    return cfg.live.incremental or cfg.live.map_normals or fast.mesh != last.mesh
 
 
 class LiveLoop:
@@ -143,6 +170,7 @@ class LiveLoop:
         self.show_status = show_status
         self.mesher = Mesher(self.live.mesher_threads)
         self.mesher_peak_mb = 0.0
+        self.mesher_restarts = 0
         self._job: Future | None = None
         self._job_snapshot: _Snapshot | None = None
         self._snapshots = 0
@@ -227,8 +255,8 @@ class LiveLoop:
             if self.show_status:
                 print(f"live: {self.warnings[-1]}", file=sys.stderr, flush=True)
 
-    def _snapshot(self) -> _Snapshot:
-        cols = self.builder.map.columns(self.cfg.fusion.uncolored_gray)
+    def _snapshot(self, normals: bool) -> _Snapshot:
+        cols = self.builder.map.columns(self.cfg.fusion.uncolored_gray, normals=normals)
         self._snapshots += 1
         snap = _Snapshot(self._snapshots, cols, self.odo.trajectory(), self._stamp_ns,
                          self._pose, self._pending, self.frames_mapped, time.monotonic())
@@ -240,7 +268,11 @@ class LiveLoop:
         here. The frames of a version that could not be made wait for the next one (their latency runs on)."""
         if self._job is not None and (wait or self._job.done()):
             job, self._job = self._job, None
-            done: MeshDone = job.result()
+            try:
+                done: MeshDone = job.result()
+            except BrokenProcessPool:
+                self._restart_mesher()
+                return
             self.mesher_peak_mb = max(self.mesher_peak_mb, done.peak_rss_mb)
             if done.mesh is None:
                 self.warnings.append(f"mesh version {done.version} not made: {done.error}")
@@ -251,26 +283,43 @@ class LiveLoop:
             if done.blocks is not None:
                 self.blocks.append({"version": done.version, **done.blocks})
 
-    def _version_cfg(self, final: bool) -> Config:
-        """The configuration a version is meshed with: the live section's coarser Poisson cell for the versions
-        made while scanning (`live.fast_cell_m`), the mesh section's own for the final one."""
-        from dataclasses import replace
-
-        if final or self.live.fast_cell_m in (0.0, self.cfg.mesh.fast_cell_m):
-            return self.cfg
-        return replace(self.cfg, mesh=replace(self.cfg.mesh, fast_cell_m=self.live.fast_cell_m))
+    def _restart_mesher(self) -> None:
+        """The mesher process died (a crash in native code, or killed: the OOM killer): said, a new one started, the
+        version's frames left for the next. MeshError after MESHER_RESTARTS deaths (the map is still written)."""
+        snap = self._job_snapshot
+        self.mesher_restarts += 1
+        self.warnings.append(f"the mesher process died making mesh version {snap.version} (a crash, or killed): "
+                             + ("restarted; its frames go in the next version" if self.mesher_restarts
+                                <= MESHER_RESTARTS else "not restarted again"))
+        if self.show_status:
+            print(f"live: {self.warnings[-1]}", file=sys.stderr, flush=True)
+        shutil.rmtree(self.work / f"update_{snap.version:04d}", ignore_errors=True)
+        self._pending[:0] = snap.arrivals
+        self.mesher.close()
+        if self.mesher_restarts > MESHER_RESTARTS:
+            raise MeshError(f"the mesher process died {self.mesher_restarts} times (see the warnings)")
+        self.mesher = Mesher(self.live.mesher_threads)
+        self.mesher.wait_ready()
 
     def _submit(self, final: bool = False) -> None:
         from limrsf.ply import write_ply
 
-        snap = self._job_snapshot = self._snapshot()
+        # While scanning, the map's own normals (each return's, from its frame's grid, facing its sensor) save the
+        # mesh stage estimating and orienting them anew (0.45 of 1.3 s a version in the small room); the last version
+        # is meshed as `limrsf mesh` meshes colored.ply beside poses.tum.
+        map_normals = self.live.map_normals and not final
+        snap = self._job_snapshot = self._snapshot(normals=map_normals)
         folder = self.work / f"update_{snap.version:04d}"
         folder.mkdir(parents=True, exist_ok=True)
         cloud = folder / "map.ply"
         write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
-        self._job = self.mesher.submit(MeshJob(snap.version, cloud, folder, self._version_cfg(final), snap.trajectory,
-                                               snap.pose, self.live.blind_regions, self.live.min_region_m2,
-                                               incremental=self.live.incremental and not final))
+        job = MeshJob(snap.version, cloud, folder, version_config(self.cfg, final),
+                      None if map_normals else snap.trajectory, snap.pose, self.live.blind_regions,
+                      self.live.min_region_m2, incremental=self.live.incremental and not final)
+        try:
+            self._job = self.mesher.submit(job)
+        except BrokenProcessPool:  # it died between versions
+            self._restart_mesher()
         self._last_submit = time.monotonic()
 
     def _maybe_update(self) -> None:
@@ -329,6 +378,8 @@ class LiveLoop:
                     self._maybe_update()
                     self._status()
                 self.feed.stop()
+                if self.camera is not None:  # the session's recording ends with the LiDAR, not after the last mesh
+                    self.inputs.source.stop()
                 self._collect(wait=True)  # after a stop signal, the mesh being made is the last one
                 if stop.is_set():
                     reason = stop.reason
@@ -336,7 +387,7 @@ class LiveLoop:
                     if self._pending:  # the last frames, as fast as any other version
                         self._submit()
                         self._collect(wait=True)
-                    if self.live.incremental or self._version_cfg(False) is not self.cfg:
+                    if _versions_differ(self.cfg):
                         self._submit(final=True)  # then the whole map at once, with the mesh section's cell
                         self._collect(wait=True)
         finally:
@@ -397,7 +448,7 @@ class LiveLoop:
             "frames_jumped": self.frames_jumped, "silences": self.silences,
             "frames_colored": self.builder.counts.colored if self.builder is not None else 0,
             "camera_frames_in": self.camera.frames_in if self.camera is not None else None, "frames_left_in_queue": self.feed.pending,
-            "updates": len(self.updates),
+            "updates": len(self.updates), "mesher_restarts": self.mesher_restarts,
             # Both processes' peaks added: an upper bound of what the loop held at once.
             "peak_rss_mb": peak_rss_mb() + self.mesher_peak_mb,
             "peak_rss_mb_by_process": {"loop": peak_rss_mb(), "mesher": self.mesher_peak_mb},
@@ -445,11 +496,12 @@ def _replace_folder(src: Path, dst: Path) -> None:
 
 
 def open_live_inputs(lidar: str, camera_id: str, camera: str | Path, extrinsics: str | Path, cfg: Config,
-                     lidar_meta: str | Path | None = None):
+                     lidar_meta: str | Path | None = None, session: Path | None = None):
     """The live rig as the loop's inputs (fusion.pipeline.ColorizeInputs of a LiveSource): the sensor at `lidar`
     (its metadata from `lidar_meta` where the host serves none, e.g. a replay on loopback) and the camera
     `camera_id`, opened with the lidar and record sections' settings as `limrsf record` opens them. The LiDAR
-    stream ends after `live.lidar_gone_s` without a packet (shorter silences are said and waited out)."""
+    stream ends after `live.lidar_gone_s` without a packet (shorter silences are said and waited out). With
+    `session`, both streams are recorded there as they come (`LiveSource.record`; the caller finishes it)."""
     from dataclasses import replace
 
     from limrsf.camera import read_camera_yaml
@@ -464,6 +516,12 @@ def open_live_inputs(lidar: str, camera_id: str, camera: str | Path, extrinsics:
     source = open_source(lidar=lidar, camera=camera_id, meta=load_meta(lidar_meta) if lidar_meta else None,
                          live_settings=replace(live, timeout_s=cfg.live.lidar_gone_s), camera_settings=cam)
     source.camera_timeout_s = cfg.live.lidar_gone_s  # a silent camera leaves the map uncoloured, not stopped
+    if session is not None:
+        try:
+            source.record(session, "limrsf live", "live", cfg, [lidar_meta])
+        except BaseException:
+            source.close()
+            raise
     return ColorizeInputs(source, cam_model, T_camera_lidar, camera)
 
 
@@ -474,7 +532,9 @@ def run_live(replay: str | Path | FrameSource | None, camera: str | Path, extrin
              lidar_meta: str | Path | None = None) -> LiveResult:
     """Run the live loop on the recording `replay` (session folder, bag, or a FrameSource of a recording) played
     back at `speed`, or with `replay` None on the live rig (`lidar` host, `camera_id`; see open_live_inputs) until
-    Ctrl-C or `duration_s`; write LIVE_OUTPUTS into `out` if given. With `serve`, meshes go out through the
+    Ctrl-C or `duration_s`; write LIVE_OUTPUTS into `out` if given (live, also the streams recorded into
+    `out/session` as `limrsf record` records them: its pcap closed when the LiDAR stream ends, session.yaml
+    written when the loop stops). With `serve`, meshes go out through the
     `limrsf serve` server (cfg.serve: host, port, protocol, web_port); `on_serving(ServeInfo)` is called once it
     listens (with the first mesh)."""
     from limrsf.fusion.pipeline import check_colorize_inputs, open_colorize_inputs
@@ -482,23 +542,29 @@ def run_live(replay: str | Path | FrameSource | None, camera: str | Path, extrin
     cfg = cfg or Config()
     if speed <= 0:
         raise ConfigError(f"--speed must be positive, got {speed:g}")
+    out_dir = Path(out) if out is not None else None
     if replay is None:
         if not lidar or not camera_id:
             raise ConfigError("give a recording to replay, or both a LiDAR host and a camera id")
-        inputs, speed = open_live_inputs(lidar, camera_id, camera, extrinsics, cfg, lidar_meta), None
+        inputs, speed = open_live_inputs(lidar, camera_id, camera, extrinsics, cfg, lidar_meta,
+                                         out_dir / "session" if out_dir is not None else None), None
     else:
         inputs = open_colorize_inputs(replay, camera, extrinsics, None, None)
         if len(inputs.source.camera_mid_ns) > 0:
             check_colorize_inputs(inputs)  # images of the calibrated size: before any work
     uncoloured = inputs.source.kind != "live" and len(inputs.source.camera_mid_ns) == 0
-    out_dir = Path(out) if out is not None else None
+    recording = getattr(inputs.source, "recording", None)
     tmp = None
     if out_dir is not None:
         work = out_dir / WORK_FOLDER
     else:
         tmp = tempfile.TemporaryDirectory(prefix="limrsf-live-")
         work = Path(tmp.name)
-    loop = LiveLoop(inputs, cfg, work, speed, {} if serve else None, on_serving, show_status)
+    try:
+        loop = LiveLoop(inputs, cfg, work, speed, {} if serve else None, on_serving, show_status)
+    except BaseException:  # the devices closed (and a recording finished, saying why), not left open
+        inputs.source.close()
+        raise
     if uncoloured:  # a bare pcap: geometry, coverage and blind spots all the same
         loop.warnings.append(f"{inputs.source.path} holds no camera frames: the map is not coloured")
     failure = None
@@ -507,7 +573,9 @@ def run_live(replay: str | Path | FrameSource | None, camera: str | Path, extrin
             reason = loop.run(duration_s)
         except LimrsfError as exc:  # e.g. the server's port taken: what was mapped is still written
             failure, reason = exc, f"stopped by an error: {exc.message}"
-        report = loop.report(reason, speed)  # with the server's counters, before it stops
+        if recording is not None:  # the streams are done: their files first, whatever follows
+            recording.finish(reason)
+        report = {**loop.report(reason, speed), "session": str(recording.out) if recording is not None else None}
         if loop.server is not None:
             loop.server.stop()
             loop.server = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -75,7 +76,8 @@ def test_meshes_reach_the_client_stamped_with_their_newest_frame(live_run, small
     stamps = [m.message.header.stamp_ns for m in meshes]
     frames = _frame_stamps(small_session)
     assert len(meshes) >= 2 and receiver.meshes_received == len(meshes)
-    assert all(b > a for a, b in zip(stamps, stamps[1:])), stamps
+    # The last version is the whole map again with the mesh section's settings: the same newest frame as the one before
+    assert all(b > a for a, b in zip(stamps[:-1], stamps[1:-1])) and stamps[-1] == stamps[-2], stamps
     assert set(stamps) <= set(frames), "a header stamp that is no LiDAR frame's sensor time"
     assert stamps[-1] == frames[-1], "the last version does not hold the last frame"
     assert stamps == res.report["stamps_ns"]
@@ -193,7 +195,8 @@ def test_truncated_replay_keeps_what_came_and_counts_drops(small_session, tmp_pa
     assert 0 < r["frames_in"] < n_full
     assert r["frames_dropped"] > 0
     assert r["frames_mapped"] + r["frames_dropped"] + r["frames_skipped"] + len(r["frames_jumped"]) == r["frames_in"]
-    assert r["updates"] == 1 and (tmp_path / "out" / "mesh" / "mesh_full.ply").is_file()
+    # The frames mapped go out as a version made while scanning, then the whole map with the mesh section's settings
+    assert r["updates"] == 2 and (tmp_path / "out" / "mesh" / "mesh_full.ply").is_file()
     assert (tmp_path / "out" / "colored.ply").is_file() and res.report["frames_in"] == r["frames_in"]
 
 
@@ -575,15 +578,74 @@ def test_live_blind_spots_score_against_the_truth_as_the_batch_does(live_run, sm
     assert abs(live.f1 - batch.f1) <= 0.05, (live, batch)
 
 
+def test_versions_while_scanning_score_against_the_truth_as_the_last_does(live_run, small_session):
+    """The versions made while scanning are cheaper (the map's own normals, `live.fast_cell_m` 0.15, `live.fast_voxel_m`
+    0.08: a third of the last version's time) and, as the client decodes them, score against the truth within 0.05
+    F1 of the last version (the whole map as `limrsf mesh` meshes it). Blind vertices are those sent red at the
+    blind alpha. Measured 0.65 against 0.62 (the settings were tuned on this seed and seed 0; held-out seeds in
+    docs/benchmarks.md)."""
+    from limrsf.eval.blindspot_truth import read_blindspot_truth, score_blind_vertices
+    from limrsf.eval.map_accuracy import absolute_trajectory_error
+    from limrsf.mesh.glb import BLIND_RGB
+    from limrsf.trajectory import read_tum
+
+    _, out, meshes, _, _ = live_run
+    truth = read_blindspot_truth(small_session)
+    _, T = absolute_trajectory_error(read_tum(out / "poses.tum"), read_tum(small_session / "gt" / "trajectory.tum"))
+    blind_alpha = round(_cfg().mesh.glb_blind_alpha * 255)
+
+    def score(msg):
+        p = msg.positions.reshape(-1, 3).astype(np.float64)
+        rgba = msg.colors.reshape(-1, 4)
+        blind = np.all(rgba[:, :3] == BLIND_RGB, axis=1) & (rgba[:, 3] == blind_alpha)
+        return score_blind_vertices(p @ T[:3, :3].T + T[:3, 3], blind, truth)
+
+    scanning, last = score(meshes[-2].message), score(meshes[-1].message)
+    print(f"truth F1 of the last version made while scanning {scanning.f1:.3f}, of the last {last.f1:.3f}")
+    assert scanning.f1 >= last.f1 - 0.05, (scanning, last)
+
+
+def test_a_mesher_that_dies_is_restarted_and_the_map_kept(small_session, tmp_path, monkeypatch):
+    """The mesher process killed while it makes the first version (as the OOM killer, or one of PoissonRecon's
+    random crashes, would end it): said, a new one started, that version's frames go in the next; the run ends
+    as any other, every frame reaching a mesh."""
+    import multiprocessing
+    import signal
+
+    from limrsf.live import run_live
+    from limrsf.live.mesher import Mesher
+
+    submit, killed = Mesher.submit, []
+
+    def submit_then_kill(self, job):
+        future = submit(self, job)
+        if not killed:
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+                killed.append(child.pid)
+        return future
+
+    monkeypatch.setattr(Mesher, "submit", submit_then_kill)
+    camera, extrinsics = _gt(small_session)
+    res = run_live(small_session, camera, extrinsics, _cfg(live={"update_period_s": 1.0, "queue_frames": 1000}),
+                   out=tmp_path / "out", speed=4.0, show_status=False)
+    r = res.report
+    assert killed and r["mesher_restarts"] == 1
+    assert any("mesher process died making mesh version 1" in w for w in r["warnings"]), r["warnings"]
+    assert r["updates"] >= 2 and r["latency_s"]["n"] == r["frames_mapped"] == r["frames_in"]
+    assert (tmp_path / "out" / "mesh" / "mesh_simplified.ply").is_file() and (tmp_path / "out" / "colored.ply").is_file()
+
+
 def test_a_bare_pcap_replays_uncoloured(small_session, tmp_path, capsys):
     """`limrsf live --replay lidar.pcap` (no camera in it): mapped, meshed and its blind spots found, uncoloured,
     and said so."""
     from limrsf.cli import main
 
     camera, extrinsics = _gt(small_session)
-    rc = main(["--quiet", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1000", "live", "--replay",
-               str(small_session / "lidar.pcap"), "--camera-calib", str(camera), "--extrinsics", str(extrinsics),
-               "--speed", "4", "--out", str(tmp_path / "out")])
+    # A queue that never fills: at 4x on a busy machine frames would be dropped, and this is about the colours
+    rc = main(["--quiet", "--set", "mesh.fast_cell_m=0.12", "--set", "live.update_period_s=1000", "--set",
+               "live.queue_frames=1000", "live", "--replay", str(small_session / "lidar.pcap"), "--camera-calib",
+               str(camera), "--extrinsics", str(extrinsics), "--speed", "4", "--out", str(tmp_path / "out")])
     out = capsys.readouterr().out
     assert rc == 0, out
     r = json.loads((tmp_path / "out" / "live_report.json").read_text())
