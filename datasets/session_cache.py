@@ -19,6 +19,9 @@ from limrsf.errors import OutputError
 from limrsf.fileio import write_text
 
 KEY_FILE = "simulation.key"
+# Sim keys added after sessions were cached: left out of the key at these (their default) values, so that the
+# sessions simulated before them keep their keys.
+KEY_OPTIONAL_SIM = {"walk_shape": "open"}
 
 
 def session_key(cfg: Config, seed: int, small: bool) -> str:
@@ -26,9 +29,10 @@ def session_key(cfg: Config, seed: int, small: bool) -> str:
     src = hashlib.sha256()
     for f in sorted(Path(__file__).parent.glob("*.py")):
         src.update(f.read_bytes())
+    sim = {k: v for k, v in asdict(cfg.sim).items() if k not in KEY_OPTIONAL_SIM or KEY_OPTIONAL_SIM[k] != v}
     return json.dumps({"seed": int(seed), "small": bool(small), "version": __version__,
                        "datasets_sha256": src.hexdigest(), "lidar": asdict(cfg.lidar), "camera": asdict(cfg.camera),
-                       "sim": asdict(cfg.sim)}, sort_keys=True)
+                       "sim": sim}, sort_keys=True)
 
 
 def cached_session(folder: str | Path, cfg: Config, seed: int, small: bool) -> bool:

@@ -160,7 +160,7 @@ def build_world(cfg: Config, seed: int, small: bool, lidar: str = "os0-32", came
     cam = camera_model(camera, cfg.camera)
     duration = cfg.sim.small_duration_s if small else cfg.sim.duration_s
     traj = handheld_trajectory(room.waypoints_xy, duration, cfg.sim.walk_speed_mps, cfg.sim.carry_height_m,
-                               cfg.sim.start_time_ns, seed, TRAJECTORY_RATE_HZ)
+                               cfg.sim.start_time_ns, seed, TRAJECTORY_RATE_HZ, closed=cfg.sim.walk_shape == "closed")
     return SimWorld(room, room.scene.raycasting_scene(), meta, cam, camera_rays(cam, step=PIXEL_RAY_GRID_STEP),
                     rig_extrinsic(cfg), traj)
 
