@@ -106,7 +106,11 @@ class KeyIndex:
         if len(miss) == 0:
             return idx, np.zeros(0, np.int64)
         if 2 * (self.n + len(miss)) > len(self.slot_key):
-            self._grow(self.n + len(miss))
+            # Grown by the distinct new keys: a batch's many returns per voxel would size it for every return
+            # (64 MB for an 8 MB map of one walk)
+            need = self.n + len(np.unique(keys[miss]))
+            if 2 * need > len(self.slot_key):
+                self._grow(need)
         slots = self._claim(keys[miss])
         fresh = np.zeros(len(self.slot_key), bool)
         fresh[slots] = True

@@ -79,6 +79,8 @@ class Update:
     frames_mapped: int
     mesh_s: float  # snapshot to mesh ready
     published_s: float  # time.monotonic at publication (or when ready, not serving)
+    mesher_s: float  # of mesh_s, the mesh stage's own time in the mesher (the rest: snapshot out, job in, result back)
+    publish_s: float  # ready to published (the server's encoding and sending)
     folder: Path
     vertices: int
     blind_fraction: float
@@ -409,8 +411,8 @@ class LiveLoop:
         self.latencies += [published - a.arrived_s for a in snap.arrivals]
         for old in self.updates[-1:]:
             shutil.rmtree(old.folder, ignore_errors=True)
-        return Update(version, snap.stamp_ns, snap.frames_mapped, ready - snap.taken_s, published, done.folder,
-                      done.vertices, done.blind_fraction, done.regions)
+        return Update(version, snap.stamp_ns, snap.frames_mapped, ready - snap.taken_s, published, done.mesh_s,
+                      published - ready, done.folder, done.vertices, done.blind_fraction, done.regions)
 
     def _publish(self, mesh_path: Path, stamp_ns: int, regions: list[BlindRegion]) -> int:
         """Publish the mesh (the server starts with the first one) and the blind regions; the version number."""
@@ -455,6 +457,8 @@ class LiveLoop:
             "stop_reason": reason, "duration_s": time.monotonic() - self.started, "speed": speed,
             "queue_frames": self.live.queue_frames, "update_period_s": self.live.update_period_s,
             "frame_s": _quantiles(self.frame_s), "mesh_s": _quantiles([u.mesh_s for u in self.updates]),
+            "mesher_s": _quantiles([u.mesher_s for u in self.updates]),
+            "publish_s": _quantiles([u.publish_s for u in self.updates]),
             "incremental": self.blocks,
             "map_voxels": int(len(count)),
             "coverage": {"returns_p50": float(np.median(count)) if len(count) else 0.0,
