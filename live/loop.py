@@ -304,8 +304,6 @@ class LiveLoop:
         self.mesher.wait_ready()
 
     def _submit(self, final: bool = False) -> None:
-        from limrsf.ply import write_ply
-
         # While scanning, the map's own normals (each return's, from its frame's grid, facing its sensor) save the
         # mesh stage estimating and orienting them anew (0.45 of 1.3 s a version in the small room); the last version
         # is meshed as `limrsf mesh` meshes colored.ply beside poses.tum.
@@ -313,11 +311,11 @@ class LiveLoop:
         snap = self._job_snapshot = self._snapshot(normals=map_normals)
         folder = self.work / f"update_{snap.version:04d}"
         folder.mkdir(parents=True, exist_ok=True)
-        cloud = folder / "map.ply"
-        write_ply(cloud, snap.columns, comments=("limrsf live: map frame, metres",))
-        job = MeshJob(snap.version, cloud, folder, version_config(self.cfg, final),
+        # The columns go to the mesher as arrays, which writes them: a million-voxel map's PLY written here took the
+        # loop's thread long enough to drop frames (the lab)
+        job = MeshJob(snap.version, folder / "map.ply", folder, version_config(self.cfg, final),
                       None if map_normals else snap.trajectory, snap.pose, self.live.blind_regions,
-                      self.live.min_region_m2, incremental=self.live.incremental and not final)
+                      self.live.min_region_m2, incremental=self.live.incremental and not final, columns=snap.columns)
         try:
             self._job = self.mesher.submit(job)
         except BrokenProcessPool:  # it died between versions
@@ -325,7 +323,10 @@ class LiveLoop:
         self._last_submit = time.monotonic()
 
     def _maybe_update(self) -> None:
-        if self._job is None and self._pending and time.monotonic() - self._last_submit >= self.live.update_period_s:
+        """A version every `live.update_period_s`, one at a time, and not while frames wait: the snapshot takes the
+        loop's thread, and a frame dropped is lost while a version put off is only late."""
+        if self._job is None and self._pending and time.monotonic() - self._last_submit >= self.live.update_period_s \
+                and self.feed.pending <= max(self.live.queue_frames // 4, 1):
             self._submit()
 
     def _status(self, force: bool = False) -> None:

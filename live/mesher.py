@@ -5,7 +5,7 @@ starved the mapping thread: on a 30 s walk replayed at real speed the queue over
 track across the gaps and the map smeared. In a process of its own (spawned: the loop's process runs threads, which
 `fork` would copy half-way) the mesher takes one core and the frames the other.
 
-A job is a map snapshot written as PLY; the answer is the mesh stage's files in the job's folder and what the loop
+A job is a map snapshot (its PLY columns, which the mesher writes: not the loop's thread); the answer is the mesh stage's files in the job's folder and what the loop
 needs to publish and report them (`MeshDone`). The process ignores SIGINT: Ctrl-C stops the loop, which then waits
 for the mesh being made (the last version), as before.
 """
@@ -28,7 +28,8 @@ from limrsf.trajectory import Trajectory
 
 @dataclass(frozen=True)
 class MeshJob:
-    """One mesh version to make from the map snapshot `cloud` (PLY, map frame) into `folder`."""
+    """One mesh version to make from the map snapshot `cloud` (PLY, map frame; written first from `columns` if
+    given) into `folder`."""
 
     version: int
     cloud: Path
@@ -39,6 +40,7 @@ class MeshJob:
     n_regions: int
     min_region_m2: float
     incremental: bool = False  # only the map's changed columns re-meshed (mesh.blocks); else the whole map
+    columns: dict[str, np.ndarray] | None = None  # the snapshot's PLY columns, written to `cloud` by the mesher
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,10 @@ def make_version(job: MeshJob) -> MeshDone:
 
     t = time.monotonic()
     blocks = None
+    if job.columns is not None:
+        from limrsf.ply import write_ply
+
+        write_ply(job.cloud, job.columns, comments=("limrsf live: map frame, metres",))
     try:
         if job.incremental:
             path, vertices, blind, blocks = _by_columns(job)
