@@ -341,8 +341,8 @@ class MeshConfig(_Section):
     vertex_tolerance: Fraction = 0.02  # the simplified mesh's vertex count is aimed within this share of the target
     poisson_scale: Annotated[float, Range(1.0)] = 1.1  # reconstruction cube / the samples' bounding cube (Open3D's)
     # PoissonRecon's threads (0: all cores). 1: the same mesh on every run, and none of the random crashes its
-    # threads have (Open3D#6828), at 1.2-1.3x the time at depth 8 on 2 cores (limrsf.mesh.poisson)
-    poisson_threads: NonNegativeInt = 0
+    # threads have (Open3D#6828; one killed a clean-clone test run here), at 1.2-1.3x the time at depth 8 on 2 cores
+    poisson_threads: NonNegativeInt = 1
     max_memory_gb: NonNegative = 0.0  # Poisson refused when its estimated peak is larger; 0: the memory available
     # Fast mode (the default)
     fast_voxel_size_m: Positive = 0.05  # voxel filter: 5 x the OS0-32's 1 cm range noise, about Poisson's finest cell

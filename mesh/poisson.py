@@ -70,13 +70,14 @@ def check_memory(n_points: int, depth: int, extent_m: float, scale: float, max_m
 
 
 def create_from_point_cloud_poisson(cloud: Cloud, depth: int, scale: float = 1.1, linear_fit: bool = False,
-                                    samples_per_node: float = 1.5, point_weight: float = 2.0, threads: int = 0) -> Mesh:
+                                    samples_per_node: float = 1.5, point_weight: float = 2.0, threads: int = 1) -> Mesh:
     """Poisson surface of an oriented cloud: a mesh with Poisson-interpolated colours (where the cloud has
     colours) and the property `density` (Eq. 5's d_i). MeshError if Poisson fails or runs out of memory.
 
     `threads`: PoissonRecon's own thread pool (0: all cores). One thread gives the same mesh on every run and
     avoids a crash PoissonRecon's threads have at random (Open3D#6828, PoissonRecon#298: seen twice here in the
-    live mesher); several give run-to-run differences of a few vertices and 1.2-1.3x the speed at depth 8 on 2 cores."""
+    live mesher, once in a clean-clone test run); several give run-to-run differences of a few vertices and
+    1.2-1.3x the speed at depth 8 on 2 cores."""
     if cloud.normals is None:
         raise ValueError("Poisson needs normals")
     pcd = to_open3d(cloud.points)
