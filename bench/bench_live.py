@@ -8,7 +8,10 @@ connector's bytes and the MeshReceiver) connected from the first version on.
 
 Scan-to-hologram latency of a frame: from its release by the (replayed) sensor to the moment the client has
 decoded the first mesh version that holds it (header stamp >= the frame's sensor time); wall clock in both
-processes' threads, one clock. Printed per speed: frames in / dropped, mesh versions, mesh time per version,
+processes' threads, one clock. Two quantiles of it: over every frame (frames that bring nothing new count as much
+as those that do), and over the surface as the issue defines it, from the frame that first reveals it: each cell
+of REVEAL_CELL_M (the in-scan versions' Poisson cell) takes the latency of the first frame whose returns reach it
+(`revealed_cells`, in the run's own trajectory). Printed per speed: frames in / dropped, mesh versions, mesh time per version,
 mapping time per frame, latency p50 / p95, peak RSS. Throughput: the highest speed with nothing dropped, as a
 multiple of the sensor rate. Target (issue 14): p95 under 3 s at 1x.
 
@@ -114,6 +117,36 @@ def lap_drift(est, replay: Laps) -> list[dict]:
     return out
 
 
+REVEAL_CELL_M = 0.15  # a surface at the in-scan versions' own resolution (live.fast_cell_m, their Poisson cell)
+
+
+def revealed_cells(replay, mapped_stamps: list[int], traj, cfg) -> np.ndarray:
+    """Per mapped frame (`mapped_stamps`, in order), how many REVEAL_CELL_M cells of the map its returns are the first
+    to reach: the surface it reveals. Each frame's returns within the fusion's range limits are put in the map
+    frame by the run's own trajectory (deskewed per column, as the loop maps them)."""
+    from limrsf.drivers.sources import open_source
+    from limrsf.fusion.deskew import frame_span_ns, to_map
+    from limrsf.fusion.voxel_map import voxel_keys
+
+    where = {int(s): i for i, s in enumerate(mapped_stamps)}
+    source = open_source(replay) if isinstance(replay, Path) else replay
+    keys, owner = [], []
+    f = cfg.fusion
+    for frame in source.lidar_frames():
+        i = where.get(frame_span_ns(frame)[1]) if frame.returns.any() else None
+        if i is None or not traj.covers(np.array(frame_span_ns(frame))).all():
+            continue
+        rng = np.linalg.norm(frame.xyz, axis=2)
+        use = frame.returns & (rng >= f.min_range_m) & (rng <= f.max_range_m)
+        k = np.unique(voxel_keys(to_map(frame, traj)[use], REVEAL_CELL_M))
+        keys.append(k)
+        owner.append(np.full(len(k), i, np.int64))
+    if not keys:
+        return np.zeros(len(mapped_stamps), np.int64)
+    _, first = np.unique(np.concatenate(keys), return_index=True)  # frames in order: the first frame to reach each
+    return np.bincount(np.concatenate(owner)[first], minlength=len(mapped_stamps))
+
+
 def child(session: Path, speed: float, sets: list[str], laps: int = 0) -> dict:
     """One replay at `speed` (with `laps`, the closed walk that many times: `Laps`) with a fake Unity client; its
     numbers."""
@@ -138,22 +171,28 @@ def child(session: Path, speed: float, sets: list[str], laps: int = 0) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         res = run_live(replay, session / "gt" / "camera.yaml", session / "gt" / "extrinsics.yaml", cfg,
                        out=Path(tmp) / "out", speed=speed, serve=True, on_serving=serving, show_status=False)
-        drift = lap_drift(read_tum(Path(tmp) / "out" / "poses.tum"), replay) if laps else []
+        traj = read_tum(Path(tmp) / "out" / "poses.tum")
+        drift = lap_drift(traj, replay) if laps else []
+    reveals = revealed_cells(replay, [st for st, _ in res.frames], traj, cfg)
     r = res.report
     conn = conns[0]
     conn.wait_messages("/limrsf/mesh", r["updates"], 30)
     got = sorted((m.message.header.stamp_ns, m.decoded_ns) for m in conn.received if m.topic == "/limrsf/mesh")
     conn.close()
     stamps = [s for s, _ in got]
-    lat = []
-    for stamp, arrived_ns in res.frames:
+    lat, weight = [], []
+    for (stamp, arrived_ns), cells in zip(res.frames, reveals):
         k = bisect.bisect_left(stamps, stamp)  # the first version holding this frame
         if k < len(got):
             lat.append((got[k][1] - arrived_ns) / 1e9)
+            weight.append(cells)
+    by_surface = np.repeat(lat, weight)  # each revealed cell takes the latency of the frame that revealed it
     return {"speed": speed, "frames_in": r["frames_in"], "dropped": r["frames_dropped"], "mapped": r["frames_mapped"],
             "versions": len(got), "mesh_s_p50": r["mesh_s"]["p50"], "frame_ms_p50": 1e3 * r["frame_s"]["p50"],
             "frame_ms_p95": 1e3 * r["frame_s"]["p95"], "lat_p50": float(np.percentile(lat, 50)),
-            "lat_p95": float(np.percentile(lat, 95)), "lat_n": len(lat), "peak_rss_mb": r["peak_rss_mb"],
+            "lat_p95": float(np.percentile(lat, 95)), "lat_n": len(lat),
+            "reveal_p50": float(np.percentile(by_surface, 50)), "reveal_p95": float(np.percentile(by_surface, 95)),
+            "reveal_cells": int(len(by_surface)), "reveal_frames": int(np.count_nonzero(weight)), "peak_rss_mb": r["peak_rss_mb"],
             "voxels": r["map_voxels"], "duration_s": r["duration_s"], "laps": laps, "colored": r["frames_colored"],
             "voxels_under_3": r["coverage"]["voxels_under_3_returns"], "drift": drift,
             "refine_off": next((w.split(" frame ")[1].split(":")[0] for w in r["warnings"]
@@ -215,13 +254,14 @@ def main() -> int:
     print(f"\n{room}, seed {args.seed}, {rows[0]['frames_in'] / 10:g} s walk, 1024x10 (10 Hz); configuration "
           f"overrides: {', '.join(args.set) or 'none'}\n")
     print("| replay speed | frames in | dropped | mesh versions | mesh s / version | frame ms p50 / p95 | "
-          "scan-to-hologram p50 / p95 s | peak RSS MB |")
-    print("|---|---|---|---|---|---|---|---|")
+          "scan-to-hologram, every frame, p50 / p95 s | ... each surface from the frame revealing it, p50 / p95 s | "
+          "peak RSS MB |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for w in rows:
         label = f"{w['speed']:g}x" + (f", {', '.join(w['extra'])}" if w["extra"] else "")
         print(f"| {label} | {w['frames_in']} | {w['dropped']} | {w['versions']} | {w['mesh_s_p50']:.1f} | "
               f"{w['frame_ms_p50']:.0f} / {w['frame_ms_p95']:.0f} | {w['lat_p50']:.2f} / {w['lat_p95']:.2f} | "
-              f"{w['peak_rss_mb']:.0f} |")
+              f"{w['reveal_p50']:.2f} / {w['reveal_p95']:.2f} | {w['peak_rss_mb']:.0f} |")
     base = next((w for w in rows if w["extra"]), None)
     rows = [w for w in rows if not w["extra"]]
     clean = [w["speed"] for w in rows if w["dropped"] == 0]
@@ -229,11 +269,16 @@ def main() -> int:
           f"speeds tried" if clean else "\nthroughput: frames dropped at every speed tried")
     one = next((w for w in rows if w["speed"] == 1.0), None)
     if one is not None:
-        print(f"target p95 < 3 s at 1x: {'met' if one['lat_p95'] < 3.0 else 'not met'} ({one['lat_p95']:.2f} s); "
-              f"{180.0 / one['lat_p95']:.0f}x sooner than the paper's batch (about 3 minutes of meshing)")
+        print(f"revealed surface: {one['reveal_cells']:,} cells of {REVEAL_CELL_M:g} m, first reached by "
+              f"{one['reveal_frames']} of {one['lat_n']} frames")
+        for what, p95 in (("each revealed surface", one["reveal_p95"]), ("every frame", one["lat_p95"])):
+            print(f"target p95 < 3 s at 1x, {what}: {'met' if p95 < 3.0 else 'not met'} ({p95:.2f} s); "
+                  f"{180.0 / p95:.0f}x sooner than the paper's batch (about 3 minutes of meshing)")
     if one is not None and base is not None:
-        print(f"against the baseline ({', '.join(base['extra'])}), same run: p50 x{one['lat_p50'] / base['lat_p50']:.2f}, "
-              f"p95 x{one['lat_p95'] / base['lat_p95']:.2f}, mesh s / version x{one['mesh_s_p50'] / base['mesh_s_p50']:.2f}")
+        print(f"against the baseline ({', '.join(base['extra'])}), same run: every frame p50 "
+              f"x{one['lat_p50'] / base['lat_p50']:.2f}, p95 x{one['lat_p95'] / base['lat_p95']:.2f}; each revealed "
+              f"surface p95 x{one['reveal_p95'] / base['reveal_p95']:.2f}; mesh s / version "
+              f"x{one['mesh_s_p50'] / base['mesh_s_p50']:.2f}")
     print(load_line())
     return 0
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -41,11 +40,12 @@ TUNING = {"101", "0:30"}
 def _snapshots(session: Path, cfg, keep: Path) -> Path:
     """Replay `session` at 1x; copy every map snapshot the mesher is given into `keep`; the run's poses.tum."""
     from limrsf.live import loop
+    from limrsf.ply import write_ply
 
     submit = loop.Mesher.submit
 
     def keeping(self, job):
-        shutil.copy(job.cloud, keep / f"snap_{job.version:03d}.ply")
+        write_ply(keep / f"snap_{job.version:03d}.ply", job.columns)
         return submit(self, job)
 
     loop.Mesher.submit = keeping

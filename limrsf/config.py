@@ -498,10 +498,20 @@ class LiveConfig(_Section):
     # 7 m room: 0.45 s against depth 7's 1.2 s, at the same blind-spot F1 against the truth on the tuning walks
     # (seeds 101 and 0, docs/benchmarks.md). The last version (at the stop) uses the mesh section's.
     fast_cell_m: NonNegative = 0.15
+    # The mesher's time a version may take (0: no limit). The versions' octree depth is the cell's at most; a version
+    # whose mesher time exceeded this makes the next one a level coarser (down to `coarsest_cell_m`), and one whose
+    # Poisson time, x LEVEL_COST for a level finer, would still have fit makes the next one finer. A frame waits up
+    # to a period for its version, then for the version: at the 2 s period, p95 under 3 s needs versions under
+    # about 0.8 s with their delivery (docs/benchmarks.md).
+    version_budget_s: NonNegative = 0.7
+    coarsest_cell_m: Positive = 0.25  # ... but no coarser than this cell: depth 5 in a 7 m room, 6 in the 12 m lab
     # ... and their voxel filter (0: mesh.fast_voxel_size_m), with the support rule's tolerance at least this, as
     # the distance to the filtered points is measured: 0.08 m takes 2.5x fewer points through outlier removal and
     # the rules, at 0.00-0.02 less F1 on the tuning walks.
     fast_voxel_m: NonNegative = 0.08
+    # ... and their outlier removal's neighbours (0: mesh.outlier_k): at that voxel, 10 span about the neighbourhood
+    # the paper's 20 span at 0.05 m; 0.1 s less a version at the same F1 (+0.001 mean over four walks).
+    outlier_k: NonNegativeInt = 10
     # The versions made while scanning take the map's normals (each return's, from its frame's organised grid,
     # facing its sensor) instead of estimating and orienting them anew: a third of a version's time.
     map_normals: bool = True
@@ -512,11 +522,28 @@ class LiveConfig(_Section):
     block_m: Positive = 2.5  # ... the columns' side, metres
     mesher_threads: NonNegativeInt = 1  # the mesher process's OpenMP and Poisson threads (0: all cores); 1 leaves a core to the frames
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
+    # While a version is made, the loop waits for it instead of mapping, as long as a quarter of the queue has not
+    # filled: mapping beside it slowed the mesher 1.3-2x on 2 cores; the frames are mapped after, before the next.
+    yield_to_mesher: bool = True
     blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions
     min_region_m2: NonNegative = 0.05  # blind regions smaller than this are not reported
     status_interval_s: Positive = 1.0  # status line refresh
-    refine_odometry: bool = True  # a second kiss-icp deskews each frame by the first's poses (fusion.odometry.GuardedOdometry)
+    # A second kiss-icp deskewing each frame by the first's poses (fusion.odometry.GuardedOdometry): 5.1 -> 4.3 cm of
+    # trajectory error on the synthetic walk, at twice the odometry's time. Off: plain kiss-icp, as the issue has it;
+    # refined, the loop took 80-90 % of its core and versions waited behind the frames (docs/benchmarks.md).
+    refine_odometry: bool = False
+    # At the end of a replay, the frames registered once more deskewed by the loop's poses (the batch's refinement
+    # pass) and the map made again, for the last version and the outputs (LiveLoop._refine_at_end).
+    refine_at_end: bool = True
+    # kiss-icp's threads in the loop (0: all cores, fusion.kiss_threads being the batch's). One: its registration's
+    # thread pool took the mesher's core; a 30 s walk's versions came 1.3-1.8x slower and were put off while frames
+    # queued (p95 8.3 s against 3.7 s, docs/benchmarks.md).
+    odometry_threads: NonNegativeInt = 1
+    # Observations merged into the voxel map in batches of this size (fusion.merge_rows is the batch's, 1,000,000 = a
+    # whole period of frames): a version's snapshot merges what is still pending in the loop's thread, 0.3-0.4 s
+    # at the batch's size; about 3 frames at this one, the rest merged in the background as they come.
+    merge_rows: Count = 100_000
     # A pose step faster than a carried rig moves is odometry losing track: warned, kiss-icp restarted, frame unmapped
     max_speed_m_s: Positive = 3.0  # a brisk walk is 1.5 m/s
     max_turn_deg_s: Positive = 360.0  # a fast pan of a handheld rig is about 180 deg/s

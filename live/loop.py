@@ -33,9 +33,9 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
+from concurrent.futures import Future, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +53,9 @@ from limrsf.trajectory import Trajectory
 
 LIVE_OUTPUTS = ("colored.ply", "poses.tum", "mesh", "live_report.json")
 MESHER_RESTARTS = 3  # a mesher process that died is restarted this often; then the loop stops with a MeshError
+# Poisson's time one octree level finer, as a multiple (measured on the small room's maps, one thread: depth 5 to 6
+# 0.2 to 0.6 s; a sphere's 6 to 7, x4.4): a level finer is tried only when even this much would fit the budget.
+LEVEL_COST = 3.0
 WORK_FOLDER = ".live-updates"  # inside --out: one folder per mesh version, the last one becomes `mesh/`
 
 
@@ -85,6 +88,7 @@ class Update:
     vertices: int
     blind_fraction: float
     regions: list[BlindRegion]
+    depth: int = 0  # Poisson's octree depth (0: by columns)
 
 
 @dataclass
@@ -126,20 +130,38 @@ def peak_rss_mb() -> float:
     return 1024.0 * peak_memory_gb()
 
 
-def version_config(cfg: Config, final: bool) -> Config:
+def version_config(cfg: Config, final: bool, depth: int | None = None) -> Config:
     """The configuration a mesh version is made with: for the versions made while scanning, the live section's
-    coarser Poisson cell and voxel filter (`live.fast_cell_m`, `live.fast_voxel_m`; the support rule's tolerance at
-    least the voxel, as its distances are to the filtered points); the mesh section's own for the last one. Both
-    with Poisson on the mesher's threads (`live.mesher_threads`; one: none of PoissonRecon's random crashes)."""
-    from dataclasses import replace
-
+    coarser Poisson cell, voxel filter and outlier neighbours (`live.fast_cell_m`, `live.fast_voxel_m`,
+    `live.outlier_k`; the support rule's tolerance at least the voxel, as its distances are to the filtered points),
+    and octree depth at most `depth` (the budget's: `next_depth`); the mesh section's own for the last one. Both with
+    Poisson on the mesher's threads (`live.mesher_threads`; one: none of PoissonRecon's random crashes)."""
     m, live = cfg.mesh, cfg.live
     threads = live.mesher_threads or m.poisson_threads
     if final:
         return replace(cfg, mesh=replace(m, poisson_threads=threads))
     voxel = live.fast_voxel_m or m.fast_voxel_size_m
+    depths = {} if depth is None else {"fast_max_depth": depth, "fast_min_depth": min(m.fast_min_depth, depth)}
     return replace(cfg, mesh=replace(m, fast_cell_m=live.fast_cell_m or m.fast_cell_m, fast_voxel_size_m=voxel,
-                                     support_tolerance_m=max(m.support_tolerance_m, voxel), poisson_threads=threads))
+                                     support_tolerance_m=max(m.support_tolerance_m, voxel), poisson_threads=threads,
+                                     outlier_k=live.outlier_k or m.outlier_k, **depths))
+
+
+def next_depth(live, scale: float, done: MeshDone, cap: int | None) -> int | None:
+    """The octree depth cap for the next version made while scanning (None: the cell's depth), from the last one,
+    made under `cap` (`live.version_budget_s`): a level coarser when its mesher time exceeded the budget (not
+    coarser than `live.coarsest_cell_m` gives over the map's extent), a level finer when its Poisson time x
+    LEVEL_COST would still have fitted, else the same."""
+    from limrsf.mesh.poisson import depth_for_cell
+
+    d = done.depth
+    if live.version_budget_s <= 0 or d <= 0 or (cap is not None and d < cap):  # no budget, by columns, or the cell
+        return None
+    if done.mesh_s > live.version_budget_s:
+        return max(d - 1, min(d, depth_for_cell(done.extent_m, live.coarsest_cell_m, scale, 1, 64)))
+    if cap is not None and done.mesh_s + (LEVEL_COST - 1.0) * done.poisson_s <= live.version_budget_s:
+        return d + 1
+    return cap
 
 
 def _versions_differ(cfg: Config) -> bool:
@@ -163,8 +185,9 @@ class LiveLoop:
         # A live camera is a stream: its newest frames are kept to pair LiDAR frames with (a recording has them all).
         self.camera = CameraBuffer(inputs.source.camera_frames, self.live.camera_frames_kept) \
             if inputs.source.kind == "live" else None
-        # kiss-icp refined online, restarted where it loses track
-        self.odo = GuardedOdometry(cfg.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
+        # kiss-icp refined online, restarted where it loses track, on the loop's own core
+        self.fusion = replace(cfg.fusion, kiss_threads=self.live.odometry_threads, merge_rows=self.live.merge_rows)
+        self.odo = GuardedOdometry(self.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
                                    self.live.refine_odometry)
         self.builder = None
         self.serve_options, self.on_serving = serve_options, on_serving
@@ -175,9 +198,13 @@ class LiveLoop:
         self.mesher_restarts = 0
         self._job: Future | None = None
         self._job_snapshot: _Snapshot | None = None
+        self._depth_cap: int | None = None  # the versions' octree depth held down to the budget (next_depth)
+        self._job_final = False
+        self._refined: Trajectory | None = None  # the poses of `_refine_at_end`
+        self.refine_s = 0.0
         self._snapshots = 0
         self._pending: list[Arrival] = []  # mapped since the last snapshot
-        self._last_submit = 0.0
+        self._last_submit = -float("inf")  # the first version as soon as a frame is mapped: the room seen at once
         self._last_status = 0.0
         self._stamp_ns = 0
         self._pose: np.ndarray | None = None
@@ -219,7 +246,7 @@ class LiveLoop:
         mids, image, name = self.camera.snapshot() if self.camera is not None else \
             (src.camera_mid_ns, src.camera_image, src.camera_name)
         if self.builder is None:
-            self.builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.cfg.fusion,
+            self.builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.fusion,
                                       mids, image, src.meta, "footprint", name)
         elif self.camera is not None:
             self.builder.camera_mid_ns, self.builder.camera_image, self.builder.camera_name = mids, image, name
@@ -260,7 +287,7 @@ class LiveLoop:
     def _snapshot(self, normals: bool) -> _Snapshot:
         cols = self.builder.map.columns(self.cfg.fusion.uncolored_gray, normals=normals)
         self._snapshots += 1
-        snap = _Snapshot(self._snapshots, cols, self.odo.trajectory(), self._stamp_ns,
+        snap = _Snapshot(self._snapshots, cols, self.trajectory(), self._stamp_ns,
                          self._pose, self._pending, self.frames_mapped, time.monotonic())
         self._pending = []
         return snap
@@ -282,6 +309,8 @@ class LiveLoop:
                 self._pending[:0] = self._job_snapshot.arrivals
                 return
             self.updates.append(self._published(self._job_snapshot, done))
+            if not self._job_final:
+                self._depth_cap = next_depth(self.live, self.cfg.mesh.poisson_scale, done, self._depth_cap)
             if done.blocks is not None:
                 self.blocks.append({"version": done.version, **done.blocks})
 
@@ -308,19 +337,68 @@ class LiveLoop:
         # mesh stage estimating and orienting them anew (0.45 of 1.3 s a version in the small room); the last version
         # is meshed as `limrsf mesh` meshes colored.ply beside poses.tum.
         map_normals = self.live.map_normals and not final
+        self._last_submit = time.monotonic()  # the period runs from the decision: the snapshot is part of a version
         snap = self._job_snapshot = self._snapshot(normals=map_normals)
+        self._job_final = final
         folder = self.work / f"update_{snap.version:04d}"
         folder.mkdir(parents=True, exist_ok=True)
-        # The columns go to the mesher as arrays, which writes them: a million-voxel map's PLY written here took the
-        # loop's thread long enough to drop frames (the lab)
-        job = MeshJob(snap.version, folder / "map.ply", folder, version_config(self.cfg, final),
+        # The columns go to the mesher as arrays, meshed as they are: a million-voxel map's PLY written here took the
+        # loop's thread long enough to drop frames (the lab), and the mesher's write and read back 0.1-0.2 s a version
+        job = MeshJob(snap.version, snap.columns, folder, version_config(self.cfg, final, self._depth_cap),
                       None if map_normals else snap.trajectory, snap.pose, self.live.blind_regions,
-                      self.live.min_region_m2, incremental=self.live.incremental and not final, columns=snap.columns)
+                      self.live.min_region_m2, incremental=self.live.incremental and not final)
         try:
             self._job = self.mesher.submit(job)
         except BrokenProcessPool:  # it died between versions
             self._restart_mesher()
-        self._last_submit = time.monotonic()
+
+    def trajectory(self) -> Trajectory:
+        """The poses so far (T_map_lidar): the odometry's, or after `_refine_at_end` the refined ones."""
+        return self._refined if self._refined is not None else self.odo.trajectory()
+
+    def _refine_at_end(self) -> None:
+        """At the end of a replay (`live.refine_at_end`), the frames registered once more by kiss-icp deskewed by the
+        loop's poses (the batch's refinement pass, `fusion.odometry`) and the map made again from them, for the last
+        version and the outputs: the loop's plain kiss-icp leaves the map 0.07 F1 below the batch's against the
+        truth, and refining as it goes took most of the loop's core. Not after odometry lost track (its chains
+        restart) nor on the live rig (its frames are in the session recording: `limrsf colorize` remakes it)."""
+        from limrsf.fusion.odometry import Odometry
+        from limrsf.fusion.pipeline import MapBuilder
+
+        if not self.live.refine_at_end or self.odo.refine or self.camera is not None or self.odo.jumps \
+                or self.builder is None:
+            return
+        t = time.monotonic()
+        src, b = self.inputs.source, self.builder
+        odo = Odometry(self.fusion, deskew_with=self.odo.trajectory())
+        builder = None
+        if self.show_status:
+            print(f"live: the {self.frames_mapped} frames registered once more (kiss-icp deskewed by the live poses) "
+                  "for the last version", file=sys.stderr, flush=True)
+        for frame in src.lidar_frames():
+            if odo.step(frame) is None:
+                continue
+            traj = odo.trajectory()
+            if builder is None:
+                builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.fusion,
+                                     b.camera_mid_ns, b.camera_image, src.meta, "footprint", b.camera_name)
+            builder.traj = traj
+            builder.process(frame)
+        if builder is not None and len(odo.poses) >= 2:
+            self.builder, self._refined = builder, odo.trajectory()
+            self.refine_s = time.monotonic() - t
+
+    def _yield_to_mesher(self) -> bool:
+        """While a version is being made and the queue has room (`live.yield_to_mesher`), wait for it (50 ms at a
+        time) rather than map: on this machine's two cores, mapping beside the mesher made a version 1.3-2x slower
+        (they share the memory bandwidth), and a frame mapped now waits for the next version anyway. The frames
+        queued meanwhile are mapped after it, well before the next period ends; the version is published as soon as
+        it is ready."""
+        if self._job is None or not self.live.yield_to_mesher or self.feed.finished \
+                or self.feed.pending >= max(self.live.queue_frames // 4, 1):
+            return False
+        wait([self._job], timeout=0.05)
+        return True
 
     def _maybe_update(self) -> None:
         """A version every `live.update_period_s`, one at a time, and not while frames wait: the snapshot takes the
@@ -350,7 +428,7 @@ class LiveLoop:
         from limrsf.drivers.recorder import StopFlag, stop_on_signals
 
         self.mesher.wait_ready()  # its imports before the first frame, not in the first version's latency
-        self.started = self._last_submit = self._last_heard = time.monotonic()
+        self.started = self._last_heard = time.monotonic()
         stop = StopFlag()  # a signal only sets it: a frame half-mapped or a version half-published would be lost
         signals = stop_on_signals(stop) if threading.current_thread() is threading.main_thread() \
             else contextlib.nullcontext()
@@ -364,6 +442,11 @@ class LiveLoop:
                     if duration_s is not None and time.monotonic() - self.started >= duration_s:
                         reason = "duration"
                         break
+                    if self._yield_to_mesher():
+                        self._collect()
+                        self._maybe_update()
+                        self._status()
+                        continue
                     a = self.feed.get(0.05)
                     if a is not None:
                         self._heard(a)
@@ -390,7 +473,8 @@ class LiveLoop:
                     if self._pending:  # the last frames, as fast as any other version
                         self._submit()
                         self._collect(wait=True)
-                    if _versions_differ(self.cfg):
+                    self._refine_at_end()
+                    if _versions_differ(self.cfg) or self._refined is not None:
                         self._submit(final=True)  # then the whole map at once, with the mesh section's cell
                         self._collect(wait=True)
         finally:
@@ -413,7 +497,7 @@ class LiveLoop:
         for old in self.updates[-1:]:
             shutil.rmtree(old.folder, ignore_errors=True)
         return Update(version, snap.stamp_ns, snap.frames_mapped, ready - snap.taken_s, published, done.mesh_s,
-                      published - ready, done.folder, done.vertices, done.blind_fraction, done.regions)
+                      published - ready, done.folder, done.vertices, done.blind_fraction, done.regions, done.depth)
 
     def _publish(self, mesh_path: Path, stamp_ns: int, regions: list[BlindRegion]) -> int:
         """Publish the mesh (the server starts with the first one) and the blind regions; the version number."""
@@ -460,6 +544,9 @@ class LiveLoop:
             "frame_s": _quantiles(self.frame_s), "mesh_s": _quantiles([u.mesh_s for u in self.updates]),
             "mesher_s": _quantiles([u.mesher_s for u in self.updates]),
             "publish_s": _quantiles([u.publish_s for u in self.updates]),
+            # each version's octree depth, the last one's included (live.version_budget_s holds the others down)
+            "depths": [u.depth for u in self.updates], "version_budget_s": self.live.version_budget_s,
+            "refined_at_end_s": self.refine_s if self._refined is not None else None,
             "incremental": self.blocks,
             "map_voxels": int(len(count)),
             "coverage": {"returns_p50": float(np.median(count)) if len(count) else 0.0,
@@ -479,12 +566,12 @@ class LiveLoop:
         fc = self.cfg.fusion
         if self.builder is not None:
             self.builder.map.write_ply(out / "colored.ply", fc.uncolored_gray, comments=(
-                "limrsf live: map frame, metres", "poses: kiss-icp odometry (one pass)",
+                "limrsf live: map frame, metres", "poses: kiss-icp odometry" + (", refined once at the end" if self._refined is not None else ""),
                 f"fusion {fc.fusion_method}, voxel {fc.voxel_size_m} m"))
             live = {"lidar": self.inputs.source.path} if self.camera is not None else {}
             write_provenance(out / "colored.ply", self.cfg, inputs, stage="live",
                              parameters={"speed": report["speed"], **live})
-            write_tum(out / "poses.tum", self.odo.trajectory())
+            write_tum(out / "poses.tum", self.trajectory())
         if self.updates:
             _replace_folder(self.updates[-1].folder, out / "mesh")
         write_text(out / "live_report.json", json.dumps(report, indent=2, default=float) + "\n")
@@ -507,8 +594,6 @@ def open_live_inputs(lidar: str, camera_id: str, camera: str | Path, extrinsics:
     `camera_id`, opened with the lidar and record sections' settings as `limrsf record` opens them. The LiDAR
     stream ends after `live.lidar_gone_s` without a packet (shorter silences are said and waited out). With
     `session`, both streams are recorded there as they come (`LiveSource.record`; the caller finishes it)."""
-    from dataclasses import replace
-
     from limrsf.camera import read_camera_yaml
     from limrsf.drivers.ouster_meta import load_meta
     from limrsf.drivers.recorder import device_settings

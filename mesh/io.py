@@ -42,17 +42,24 @@ def read_cloud(path: str | Path, warnings: list[str] | None = None) -> Cloud:
     """Read a PLY point cloud; MeshError (naming the file) when it has no usable points. Problems that still
     leave a mesh to make (no colours, dropped non-finite points, a cloud not in metres) go to `warnings`."""
     p = require_file(path, "PLY file")
-    warnings = warnings if warnings is not None else []
     vert, _, _ = read_ply(p)
+    return cloud_from_columns(vert, warnings, p)
+
+
+def cloud_from_columns(vert: dict[str, np.ndarray], warnings: list[str] | None = None,
+                       path: Path | None = None) -> Cloud:
+    """The Cloud of a PLY's vertex columns (as `read_ply` gives them, or `fusion.VoxelMap.columns`), checked as
+    `read_cloud` checks a file's; errors name `path` when given."""
+    warnings = warnings if warnings is not None else []
     if not {"x", "y", "z"} <= vert.keys():
-        raise MeshError("not a point cloud: the PLY has no x, y, z vertex properties", p)
+        raise MeshError("not a point cloud: the PLY has no x, y, z vertex properties", path)
     xyz = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64)
     if len(xyz) == 0:
-        raise MeshError("the cloud has no points", p)
+        raise MeshError("the cloud has no points", path)
     finite = np.isfinite(xyz).all(axis=1)
     if not finite.all():
         if not finite.any():
-            raise MeshError(f"all {len(xyz)} points have NaN or infinite coordinates", p)
+            raise MeshError(f"all {len(xyz)} points have NaN or infinite coordinates", path)
         warnings.append(f"dropped {int((~finite).sum())} of {len(xyz)} points with NaN or infinite coordinates")
     rgb = _colors(vert)
     if rgb is None:
@@ -66,7 +73,8 @@ def read_cloud(path: str | Path, warnings: list[str] | None = None) -> Cloud:
         else:
             warnings.append("the cloud's normals (nx, ny, nz) are not all unit vectors: estimated anew")
     counts = {k: vert[k].astype(np.int64) for k in ("view_count", "point_count") if k in vert}
-    cloud = Cloud(xyz, rgb, normals, counts.get("view_count"), counts.get("point_count")).select(finite)
+    cloud = Cloud(xyz, rgb, normals, counts.get("view_count"), counts.get("point_count"))
+    cloud = cloud if finite.all() else cloud.select(finite)
     if cloud.extent_m > MILLIMETRE_EXTENT_M:
         warnings.append(f"the cloud spans {cloud.extent_m:,.0f} m: is it in millimetres? limrsf works in metres "
                         "(scale it by 0.001)")

@@ -24,9 +24,11 @@ def remove_statistical_outlier(cloud: Cloud, k: int, std_ratio: float) -> tuple[
     return cloud.select(kept), len(cloud) - len(kept)
 
 
-def _voxel_order(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The points' order sorted by voxel, and where each voxel's run starts in it. Keys count from the cloud's
-    own minimum corner, so any extent packs into one int64 per point (fusion's absolute keys stop at 26 km)."""
+def _voxel_groups(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each point's voxel (0..M-1, numbered in key order), the points' order sorted by voxel, and where each
+    voxel's run starts in that order. Keys count
+    from the cloud's own minimum corner, so any extent packs into one int64 per point (fusion's absolute keys stop
+    at 26 km)."""
     ijk = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
     dims = ijk.max(axis=0) + 1
     if np.prod(dims.astype(float)) < 2.0**62:
@@ -35,25 +37,30 @@ def _voxel_order(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.nda
         key = np.unique(ijk, axis=0, return_inverse=True)[1].reshape(-1)
     order = np.argsort(key)
     k = key[order]
-    starts = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]]))
-    return order, starts
+    new = np.empty(len(k), bool)
+    new[:1], new[1:] = True, k[1:] != k[:-1]
+    group = np.empty(len(k), np.int64)
+    group[order] = np.cumsum(new) - 1
+    return group, order, np.flatnonzero(new)
 
 
 def voxel_down_sample(cloud: Cloud, voxel_m: float) -> Cloud:
     """One point per occupied voxel (`voxel_m` on a side): the mean position, colour and normal of its points,
     the largest `view_count`, and `point_count` summed (a point without `point_count` counts as one return)."""
-    order, starts = _voxel_order(cloud.points, voxel_m)
-    n = np.diff(np.append(starts, len(order))).astype(np.float64)
-    # One reduceat over all float columns at once: x y z [r g b] [nx ny nz]
-    cols = [cloud.points] + [a.astype(np.float64) for a in (cloud.colors, cloud.normals) if a is not None]
-    sums = np.add.reduceat(np.concatenate(cols, axis=1)[order], starts, axis=0) / n[:, None]
-    points, rest = sums[:, :3], sums[:, 3:]
-    colors = normals = None
-    if cloud.colors is not None:
-        colors, rest = np.clip(np.rint(rest[:, :3]), 0, 255).astype(np.uint8), rest[:, 3:]
+    group, order, starts = _voxel_groups(cloud.points, voxel_m)
+    m = len(starts)
+    n = np.bincount(group, minlength=m).astype(np.float64)
+
+    def mean(a: np.ndarray) -> np.ndarray:  # per voxel, column by column: bincount is several times reduceat's speed
+        return np.stack([np.bincount(group, a[:, j], m) for j in range(a.shape[1])], axis=1) / n[:, None]
+
+    points = mean(cloud.points)
+    colors = None if cloud.colors is None else np.clip(np.rint(mean(cloud.colors)), 0, 255).astype(np.uint8)
+    normals = None
     if cloud.normals is not None:
-        normals = rest[:, :3] / np.maximum(np.linalg.norm(rest[:, :3], axis=1, keepdims=True), 1e-12)
+        s = mean(cloud.normals)
+        normals = s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12)
     views = None if cloud.view_count is None else np.maximum.reduceat(cloud.view_count[order], starts)
-    counts = cloud.point_count if cloud.point_count is not None else np.ones(len(cloud), np.int64)
-    returns = np.add.reduceat(counts[order].astype(np.int64), starts)
+    returns = n.astype(np.int64) if cloud.point_count is None else \
+        np.bincount(group, cloud.point_count.astype(np.float64), m).astype(np.int64)
     return Cloud(points, colors, normals, views, returns)

@@ -16,6 +16,7 @@ writes), else the cloud's own normals, else the room's free space (limrsf.mesh.n
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import resource
@@ -54,8 +55,8 @@ class MeshResult:
 
     out_dir: Path
     mode: str  # "paper" or "fast"
-    input_path: Path
-    input_digest: str
+    input_path: Path | None  # None: a cloud given in memory (`limrsf live`'s map snapshots)
+    input_digest: str | None
     counts: dict[str, int]
     timings_s: dict[str, float]
     blind_fraction: float  # blind share of the full mesh's area (the rules in `blind`)
@@ -67,6 +68,7 @@ class MeshResult:
     peak_memory_gb: float
     files: dict[str, Path] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    simplified: Mesh | None = field(default=None, repr=False)  # mesh_simplified.ply's mesh, without reading it back
 
     def summary_lines(self) -> list[str]:
         """What was made, for stdout (the warnings are in `warnings`: the command prints them on stderr)."""
@@ -94,7 +96,7 @@ class MeshResult:
             "blind_fraction_simplified": self.blind_fraction_simplified,
             "parameters": self.parameters, "poisson_depth": self.poisson_depth, "normals_from": self.normals_from,
             "counts": self.counts, "peak_memory_gb": self.peak_memory_gb,
-            "input": {"path": str(self.input_path), "digest": self.input_digest},
+            "input": {"path": None if self.input_path is None else str(self.input_path), "digest": self.input_digest},
             "files": {k: str(v) for k, v in self.files.items()}, "warnings": self.warnings,
             "limrsf_version": __version__,
         }
@@ -160,15 +162,15 @@ class _Warnings(list):
             self.append(t)
 
 
-def _trajectory(trajectory: str | Path | Trajectory | None, cloud_path: Path
+def _trajectory(trajectory: str | Path | Trajectory | None, cloud_path: Path | None
                 ) -> tuple[Trajectory | None, str, Path | None]:
     """The trajectory to orient normals by, how to name it, and its file."""
     if isinstance(trajectory, Trajectory):
         return trajectory, "the trajectory given", None
     if trajectory is not None:
         return read_tum(trajectory), f"the trajectory {trajectory}", Path(trajectory)
-    beside = cloud_path.with_name(TRAJECTORY_BESIDE)
-    if beside.is_file():
+    beside = cloud_path.with_name(TRAJECTORY_BESIDE) if cloud_path is not None else None
+    if beside is not None and beside.is_file():
         return read_tum(beside), f"the trajectory {beside} (beside the cloud)", beside
     return None, "", None
 
@@ -273,17 +275,19 @@ def _write(out: Path, full: Mesh, simplified: Mesh, m: MeshConfig, steps: _Steps
     return files
 
 
-def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None, paper: bool = False,
+def mesh_cloud(cloud: str | Path | Cloud, out_dir: str | Path, cfg: Config | None = None, paper: bool = False,
                target_vertices: int | None = None, trajectory: str | Path | Trajectory | None = None,
                show_progress: bool = True, on_warning: Callable[[str], None] | None = None) -> MeshResult:
-    """Mesh the PLY point cloud `cloud` into `out_dir` (OUTPUTS); defaults from `cfg.mesh`. Each warning goes to
-    `on_warning` when it is found, and all of them into the result's `warnings`."""
+    """Mesh the PLY point cloud `cloud` (or a Cloud in memory: no file read, no trajectory looked for beside it)
+    into `out_dir` (OUTPUTS); defaults from `cfg.mesh`. Each warning goes to `on_warning` when it is found, and all
+    of them into the result's `warnings`."""
     cfg = cfg or Config()
     m = cfg.mesh
     target = int(target_vertices if target_vertices is not None else m.target_vertices)
     if target < 4:
         raise ConfigError(f"target vertices {target}: must be at least 4")
-    cloud_path, out = Path(cloud), Path(out_dir)
+    given = cloud if isinstance(cloud, Cloud) else None
+    cloud_path, out = (None if given is not None else Path(cloud)), Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputError("exists and is not a folder", out)
     rules = ("density",) if paper else parse_rules(m.rules)
@@ -291,12 +295,13 @@ def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None
     warnings = _Warnings(on_warning)
     t_start = time.monotonic()
 
-    steps.title(f"mesh: {'paper' if paper else 'fast'} mode, {cloud_path} -> {out}")
-    with naming(cloud_path):  # messages about the data name the cloud
+    steps.title(f"mesh: {'paper' if paper else 'fast'} mode, {cloud_path or 'a cloud in memory'} -> {out}")
+    # messages about the data name the cloud
+    with naming(cloud_path) if cloud_path is not None else contextlib.nullcontext():
         steps.start("read")
-        c = read_cloud(cloud_path, warnings)
+        c = given if given is not None else read_cloud(cloud_path, warnings)
         traj, traj_name, traj_file = _trajectory(trajectory, cloud_path)
-        digest = file_digest(cloud_path)
+        digest = file_digest(cloud_path) if cloud_path is not None else None
         steps.done(f"{len(c):,} points")
         points_in = len(c)
         c, removed = _filter(c, m, paper, steps)
@@ -323,7 +328,7 @@ def mesh_cloud(cloud: str | Path, out_dir: str | Path, cfg: Config | None = None
     result = MeshResult(out, "paper" if paper else "fast", cloud_path, digest, counts, steps.timings,
                         _area_share(full, full.properties["blind"]), per_rule,
                         _area_share(simplified, simplified.properties["blind"]), depth, normals_from, parameters,
-                        peak_memory_gb(), files, list(warnings))
+                        peak_memory_gb(), files, list(warnings), simplified)
     write_text(files["mesh_report.json"], json.dumps(result.report(), indent=2) + "\n")
     from limrsf.provenance import write_provenance
 

@@ -130,16 +130,17 @@ def _blind_f1(test: Mesh, reference: Mesh) -> float:
 
 
 def test_final_blind_set_agrees_with_the_batch_pipeline(live_run, small_session, tmp_path):
-    """Batch on the same data with the same odometry: `limrsf colorize --odometry` with one refinement pass
-    (fusion.kiss_refine_passes=1: what the loop's online refinement computes, frame by frame), then `limrsf
-    mesh`, same config. Measured F1 1.000 both ways (the live loop maps each frame with the poses bracketing it,
-    as the batch does). Against the batch's default two passes the live set scores lower (bench/bench_live.py);
-    against the truth the two are within 0.05 F1 (the next test)."""
+    """Batch on the same data with the same odometry: `limrsf colorize --odometry` with the passes the loop's
+    odometry makes (fusion.kiss_refine_passes 1: the loop's plain kiss-icp refined at the end, or online frame by
+    frame), then `limrsf mesh`, same config. Measured F1 1.000 both ways (the live loop maps each frame with the
+    poses bracketing it, as the batch does). Against the batch's default two passes the live set scores lower
+    (bench/bench_live.py); against the truth the two are within 0.05 F1 (the next test)."""
     from limrsf.fusion.pipeline import colorize_session
     from limrsf.mesh.pipeline import mesh_cloud
 
     _, out, _, _, _ = live_run
-    cfg = _cfg(fusion={"kiss_refine_passes": 1})
+    cfg = _cfg()
+    cfg = _cfg(fusion={"kiss_refine_passes": int(cfg.live.refine_odometry or cfg.live.refine_at_end)})
     camera, extrinsics = _gt(small_session)
     colorize_session(small_session, camera, extrinsics, odometry=True, out=tmp_path / "colored.ply", cfg=cfg,
                      show_progress=False)
@@ -195,8 +196,9 @@ def test_truncated_replay_keeps_what_came_and_counts_drops(small_session, tmp_pa
     assert 0 < r["frames_in"] < n_full
     assert r["frames_dropped"] > 0
     assert r["frames_mapped"] + r["frames_dropped"] + r["frames_skipped"] + len(r["frames_jumped"]) == r["frames_in"]
-    # The frames mapped go out as a version made while scanning, then the whole map with the mesh section's settings
-    assert r["updates"] == 2 and (tmp_path / "out" / "mesh" / "mesh_full.ply").is_file()
+    # The first frame goes out at once, the rest as a version made while scanning at the end, then the whole map
+    # with the mesh section's settings
+    assert r["updates"] == 3 and (tmp_path / "out" / "mesh" / "mesh_full.ply").is_file()
     assert (tmp_path / "out" / "colored.ply").is_file() and res.report["frames_in"] == r["frames_in"]
 
 
