@@ -2,14 +2,17 @@
 
 Each synthetic session is replayed once on its sensor clock (`run_live`, not serving) and every map snapshot the
 mesher is given is kept. Each snapshot is then meshed, one at a time in this process (one OpenMP thread, as the
-mesher has), with three settings:
+mesher has), with four settings:
 - `before`: the versions' settings before map normals: normals estimated and oriented towards the trajectory,
   Poisson cell 0.12 m, the mesh section's 0.05 m voxel filter (`live.map_normals=false`, `live.fast_cell_m=0.12`,
   `live.fast_voxel_m=0`);
-- `now`: the defaults (`limrsf.live.loop.version_config`): the map's own normals, `live.fast_cell_m`,
-  `live.fast_voxel_m`;
+- `cell`: the defaults (`limrsf.live.loop.version_config`) at the cell's own octree depth: the map's own normals,
+  `live.fast_cell_m`, `live.fast_voxel_m`, `live.outlier_k`;
+- `budget`: each snapshot as the run made it, at the depth `live.version_budget_s` held it to (its job's own
+  configuration; printed: the depths);
 - `last`: what the last version of a run is meshed with (the mesh section, as `limrsf mesh` on colored.ply beside
-  poses.tum).
+  poses.tum; at the end of a replay the map is made again from the frames registered once more, the snapshots
+  here are those made while scanning).
 Scored with limrsf.eval.blindspot_truth against the session's truth, the mesh put in the truth's frame by the run's
 trajectory aligned to the true one (as ATE is taken); the trajectory estimated normals face is the run's whole one.
 Printed: per session, the mean F1 over its snapshots and the mean seconds per version, per setting. Seeds 101 and
@@ -37,15 +40,20 @@ from common import cached_session, load_line, machine_line  # bench/ is on sys.p
 TUNING = {"101", "0:30"}
 
 
-def _snapshots(session: Path, cfg, keep: Path) -> Path:
-    """Replay `session` at 1x; copy every map snapshot the mesher is given into `keep`; the run's poses.tum."""
+def _snapshots(session: Path, cfg, keep: Path) -> tuple[Path, list]:
+    """Replay `session` at 1x; copy every map snapshot made while scanning into `keep`; the run's poses.tum and
+    each snapshot's configuration as the run made it."""
     from limrsf.live import loop
     from limrsf.ply import write_ply
 
     submit = loop.Mesher.submit
+    last = loop.version_config(cfg, True)
+    made = []
 
     def keeping(self, job):
-        write_ply(keep / f"snap_{job.version:03d}.ply", job.columns)
+        if job.cfg != last:
+            write_ply(keep / f"snap_{job.version:03d}.ply", job.columns)
+            made.append(job.cfg)
         return submit(self, job)
 
     loop.Mesher.submit = keeping
@@ -54,7 +62,7 @@ def _snapshots(session: Path, cfg, keep: Path) -> Path:
                       out=keep / "out", show_status=False)
     finally:
         loop.Mesher.submit = submit
-    return keep / "out" / "poses.tum"
+    return keep / "out" / "poses.tum", made
 
 
 def _settings(cfg) -> dict:
@@ -63,11 +71,12 @@ def _settings(cfg) -> dict:
     from limrsf.live.loop import version_config
 
     before = apply_overrides(cfg, {"live": {"map_normals": False, "fast_cell_m": 0.12, "fast_voxel_m": 0.0}}, "bench")
-    return {"before": (version_config(before, False), True), "now": (version_config(cfg, False), not cfg.live.map_normals),
-            "last": (version_config(cfg, True), True)}
+    return {"before": (version_config(before, False), True), "cell": (version_config(cfg, False), not cfg.live.map_normals),
+            "budget": (None, not cfg.live.map_normals), "last": (version_config(cfg, True), True)}
 
 
-def _score(session: Path, snaps: list[Path], poses: Path, cfg, use_traj: bool, work: Path) -> tuple[float, float]:
+def _score(session: Path, snaps: list[Path], poses: Path, cfgs: list, use_traj: bool, work: Path
+           ) -> tuple[float, float]:
     from limrsf.eval.blindspot_truth import read_blindspot_truth, score_blind_vertices
     from limrsf.eval.map_accuracy import absolute_trajectory_error
     from limrsf.mesh.io import read_mesh_ply
@@ -78,7 +87,7 @@ def _score(session: Path, snaps: list[Path], poses: Path, cfg, use_traj: bool, w
     traj = read_tum(poses)
     _, T = absolute_trajectory_error(traj, read_tum(session / "gt" / "trajectory.tum"))
     f1, secs = [], []
-    for s in snaps:
+    for s, cfg in zip(snaps, cfgs):
         t = time.monotonic()
         res = mesh_cloud(s, work, cfg, show_progress=False, trajectory=traj if use_traj else None)
         secs.append(time.monotonic() - t)
@@ -107,30 +116,40 @@ def main() -> int:
             session = cached_session(name, scfg, int(seed), True)
             keep = Path(tmp) / name
             keep.mkdir()
-            poses = _snapshots(session, cfg, keep)
+            poses, made = _snapshots(session, cfg, keep)
             snaps = sorted(keep.glob("snap_*.ply"))
-            row = {"seed": spec, "role": "tuning" if spec in TUNING else "held out", "n": len(snaps)}
+            row = {"seed": spec, "role": "tuning" if spec in TUNING else "held out", "n": len(snaps),
+                   "depths": [c.mesh.fast_max_depth if c.mesh.fast_max_depth < cfg.mesh.fast_max_depth else None
+                              for c in made]}
             for label, (vcfg, use_traj) in _settings(cfg).items():
-                row[label] = _score(session, snaps, poses, vcfg, use_traj, keep / label)
+                cfgs = made if vcfg is None else [vcfg] * len(snaps)
+                row[label] = _score(session, snaps, poses, cfgs, use_traj, keep / label)
             rows.append(row)
             print(f"  {spec}: {row}", file=sys.stderr, flush=True)
     print()
     print(f"small room; versions' settings now: map normals {cfg.live.map_normals}, Poisson cell "
-          f"{cfg.live.fast_cell_m} m, voxel {cfg.live.fast_voxel_m} m; the last version's: cell {cfg.mesh.fast_cell_m} m, "
-          f"voxel {cfg.mesh.fast_voxel_size_m} m")
+          f"{cfg.live.fast_cell_m} m, voxel {cfg.live.fast_voxel_m} m, {cfg.live.outlier_k} outlier neighbours, budget "
+          f"{cfg.live.version_budget_s} s; the last version's: cell {cfg.mesh.fast_cell_m} m, voxel "
+          f"{cfg.mesh.fast_voxel_size_m} m")
     print()
-    print("| seed | role | snapshots | truth F1 before / now / last | s per version before / now / last |")
-    print("|---|---|---|---|---|")
+    keys = ("before", "cell", "budget", "last")
+    print("| seed | role | snapshots | depths the budget held them to (- : the cell's) | truth F1 before / cell / "
+          "budget / last | s per version before / cell / budget / last |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
-        f = " / ".join(f"{r[k][0]:.3f}" for k in ("before", "now", "last"))
-        s = " / ".join(f"{r[k][1]:.2f}" for k in ("before", "now", "last"))
-        print(f"| {r['seed'].replace(':', ' (') + (' s walk)' if ':' in r['seed'] else '')} | {r['role']} | {r['n']} | {f} | {s} |")
+        f = " / ".join(f"{r[k][0]:.3f}" for k in keys)
+        s = " / ".join(f"{r[k][1]:.2f}" for k in keys)
+        d = " ".join("-" if x is None else str(x) for x in r["depths"])
+        print(f"| {r['seed'].replace(':', ' (') + (' s walk)' if ':' in r['seed'] else '')} | {r['role']} | {r['n']} | "
+              f"{d} | {f} | {s} |")
     held = [r for r in rows if r["role"] == "held out"]
     if held:
-        gain = np.mean([r["now"][0] - r["before"][0] for r in held])
-        speed = np.mean([r["before"][1] / r["now"][1] for r in held])
+        gain = np.mean([r["cell"][0] - r["before"][0] for r in held])
+        cost = np.mean([r["budget"][0] - r["cell"][0] for r in held])
+        speed = np.mean([r["before"][1] / r["cell"][1] for r in held])
         print()
-        print(f"held out: truth F1 now - before {gain:+.3f} (mean); before / now time per version x{speed:.2f} (mean)")
+        print(f"held out: truth F1 cell - before {gain:+.3f}, budget - cell {cost:+.3f} (means); before / cell time "
+              f"per version x{speed:.2f} (mean)")
     print(load_line())
     return 0
 

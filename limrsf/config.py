@@ -536,10 +536,6 @@ class LiveConfig(_Section):
     # At the end of a replay, the frames registered once more deskewed by the loop's poses (the batch's refinement
     # pass) and the map made again, for the last version and the outputs (LiveLoop._refine_at_end).
     refine_at_end: bool = True
-    # kiss-icp's threads in the loop (0: all cores, fusion.kiss_threads being the batch's). One: its registration's
-    # thread pool took the mesher's core; a 30 s walk's versions came 1.3-1.8x slower and were put off while frames
-    # queued (p95 8.3 s against 3.7 s, docs/benchmarks.md).
-    odometry_threads: NonNegativeInt = 1
     # Observations merged into the voxel map in batches of this size (fusion.merge_rows is the batch's, 1,000,000 = a
     # whole period of frames): a version's snapshot merges what is still pending in the loop's thread, 0.3-0.4 s
     # at the batch's size; about 3 frames at this one, the rest merged in the background as they come.

@@ -2,24 +2,26 @@
 (`open_live_inputs`) or a recording replayed on its sensor clock.
 
 Besides the frame reader (`FrameFeed`) and, for the live rig, the camera reader (`CameraBuffer`):
-- the loop (the caller's thread): takes each frame from the bounded queue, registers it (kiss-icp refined online
-  and guarded against losing track: `fusion.odometry.GuardedOdometry`; a frame after a jump is warned about and
-  not mapped), then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with the trajectory so
-  far); the voxels' return counts are the coverage map (`point_count` in colored.ply). No frame for
-  `live.silent_after_s`: said, and the last mesh stays served;
-- the mesher, a process of its own (`live.mesher`: in this one it starved the mapping): every
-  `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh stage (`mesh_cloud`,
-  fast mode with the map's own normals, Poisson cell `live.fast_cell_m` and voxel filter `live.fast_voxel_m`; the whole
-  map, or with `live.incremental` only its columns with new
-  surface: `mesh.blocks`), and the loop publishes the simplified mesh through the
-  `limrsf serve` server with header stamp = the sensor time of the newest LiDAR frame in it; the largest blind
-  regions go to the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String; the WebXR page
-  lists and marks them).
+- the loop (the caller's thread): takes each frame from the bounded queue, registers it (plain kiss-icp, guarded
+  against losing track: `fusion.odometry.GuardedOdometry`; a frame after a jump is warned about and not mapped),
+  then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with the trajectory so far); the voxels'
+  return counts are the coverage map (`point_count` in colored.ply). No frame for `live.silent_after_s`: said, and
+  the last mesh stays served. While a version is being made and the queue has room, the loop waits for it rather
+  than map beside it (`live.yield_to_mesher`);
+- the mesher, a process of its own (`live.mesher`: in this one it starved the mapping): at the first mapped frame,
+  then every `live.update_period_s` (one mesh at a time), a snapshot of the map goes through the mesh stage
+  (`mesh_cloud`, fast mode with the map's own normals, Poisson cell `live.fast_cell_m`, voxel filter
+  `live.fast_voxel_m`, octree depth held to `live.version_budget_s`: `next_depth`; the whole map, or with
+  `live.incremental` only its columns with new surface: `mesh.blocks`), and the loop publishes the simplified mesh
+  through the `limrsf serve` server with header stamp = the sensor time of the newest LiDAR frame in it; the
+  largest blind regions go to the status line and, as JSON, to `live.blind_regions_topic` (std_msgs/String; the
+  WebXR page lists and marks them).
 
 Latency of a frame: from its release by the sensor (the replay clock) to the publication of the first mesh that
 holds it (to the mesh being ready when not serving). On stop (end of replay, --duration, the LiDAR gone) the loop
-meshes the whole map once more with the mesh section's settings as the last version; after Ctrl-C it waits for the
-running mesh only. Then it writes LIVE_OUTPUTS.
+meshes the whole map once more with the mesh section's settings as the last version, at the end of a replay from
+the frames registered once more (`live.refine_at_end`); after Ctrl-C it waits for the running mesh only. Then it
+writes LIVE_OUTPUTS.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -185,8 +188,8 @@ class LiveLoop:
         # A live camera is a stream: its newest frames are kept to pair LiDAR frames with (a recording has them all).
         self.camera = CameraBuffer(inputs.source.camera_frames, self.live.camera_frames_kept) \
             if inputs.source.kind == "live" else None
-        # kiss-icp refined online, restarted where it loses track, on the loop's own core
-        self.fusion = replace(cfg.fusion, kiss_threads=self.live.odometry_threads, merge_rows=self.live.merge_rows)
+        # kiss-icp (refined online if asked), restarted where it loses track
+        self.fusion = replace(cfg.fusion, merge_rows=self.live.merge_rows)
         self.odo = GuardedOdometry(self.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
                                    self.live.refine_odometry)
         self.builder = None
@@ -201,6 +204,7 @@ class LiveLoop:
         self._depth_cap: int | None = None  # the versions' octree depth held down to the budget (next_depth)
         self._job_final = False
         self._refined: Trajectory | None = None  # the poses of `_refine_at_end`
+        self._arrivals: deque[float] = deque(maxlen=21)  # when the last frames came (time.monotonic)
         self.refine_s = 0.0
         self._snapshots = 0
         self._pending: list[Arrival] = []  # mapped since the last snapshot
@@ -262,6 +266,7 @@ class LiveLoop:
 
     def _heard(self, a: Arrival) -> None:
         """A frame came: a silence before it ends (and is put in the report)."""
+        self._arrivals.append(a.arrived_s)
         if self._silent_since is not None:
             self.silences.append({"after_frame": self._last_heard_index, "duration_s": a.arrived_s - self._silent_since
                                   + self.live.silent_after_s})
@@ -366,7 +371,7 @@ class LiveLoop:
         from limrsf.fusion.pipeline import MapBuilder
 
         if not self.live.refine_at_end or self.odo.refine or self.camera is not None or self.odo.jumps \
-                or self.builder is None:
+                or self.builder is None or self.feed.error is not None:  # a replay that ended early: as it came
             return
         t = time.monotonic()
         src, b = self.inputs.source, self.builder
@@ -375,15 +380,19 @@ class LiveLoop:
         if self.show_status:
             print(f"live: the {self.frames_mapped} frames registered once more (kiss-icp deskewed by the live poses) "
                   "for the last version", file=sys.stderr, flush=True)
-        for frame in src.lidar_frames():
-            if odo.step(frame) is None:
-                continue
-            traj = odo.trajectory()
-            if builder is None:
-                builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.fusion,
-                                     b.camera_mid_ns, b.camera_image, src.meta, "footprint", b.camera_name)
-            builder.traj = traj
-            builder.process(frame)
+        try:
+            for frame in src.lidar_frames():
+                if odo.step(frame) is None:
+                    continue
+                traj = odo.trajectory()
+                if builder is None:
+                    builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.fusion,
+                                         b.camera_mid_ns, b.camera_image, src.meta, "footprint", b.camera_name)
+                builder.traj = traj
+                builder.process(frame)
+        except LimrsfError as exc:  # the replay read differently the second time: the live map is kept
+            self.warnings.append(f"the frames were not registered once more at the end: {exc}")
+            return
         if builder is not None and len(odo.poses) >= 2:
             self.builder, self._refined = builder, odo.trajectory()
             self.refine_s = time.monotonic() - t
@@ -392,13 +401,23 @@ class LiveLoop:
         """While a version is being made and the queue has room (`live.yield_to_mesher`), wait for it (50 ms at a
         time) rather than map: on this machine's two cores, mapping beside the mesher made a version 1.3-2x slower
         (they share the memory bandwidth), and a frame mapped now waits for the next version anyway. The frames
-        queued meanwhile are mapped after it, well before the next period ends; the version is published as soon as
-        it is ready."""
-        if self._job is None or not self.live.yield_to_mesher or self.feed.finished \
-                or self.feed.pending >= max(self.live.queue_frames // 4, 1):
+        queued meanwhile are mapped after it, before the next period ends: no more are let wait than a quarter of
+        the queue and `_backlog_limit`. The version is published as soon as it is ready."""
+        if self._job is None or not self.live.yield_to_mesher or self.feed.finished:
+            return False
+        if self.feed.pending >= min(max(self.live.queue_frames // 4, 1), self._backlog_limit()):
             return False
         wait([self._job], timeout=0.05)
         return True
+
+    def _backlog_limit(self) -> float:
+        """How many queued frames the loop can still work off within half a period: with f seconds to map a frame
+        and frames every I seconds it gains I / f - 1 frames per frame interval (none when f >= I, as in the lab
+        at 1x), from the last 20 frames' medians."""
+        if len(self.frame_s) < 5 or len(self._arrivals) < 5:
+            return 0.0
+        f, gap = float(np.median(self.frame_s[-20:])), float(np.median(np.diff(self._arrivals)))
+        return 0.5 * self.live.update_period_s * (gap - f) / (f * gap) if gap > f > 0 else 0.0
 
     def _maybe_update(self) -> None:
         """A version every `live.update_period_s`, one at a time, and not while frames wait: the snapshot takes the

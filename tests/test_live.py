@@ -151,6 +151,29 @@ def test_final_blind_set_agrees_with_the_batch_pipeline(live_run, small_session,
     assert f1 >= 0.99, f"live against batch blind-set F1 {f1:.3f}"
 
 
+def test_versions_held_to_the_time_budget():
+    """live.version_budget_s: a version over it makes the next a level coarser, but not coarser than
+    live.coarsest_cell_m over the map (depth 5 in the 7 m room); one whose Poisson time x LEVEL_COST would still fit
+    makes the next a level finer; one the cell kept below the cap, or no budget, lifts the cap."""
+    from limrsf.live.loop import LEVEL_COST, next_depth
+    from limrsf.live.mesher import MeshDone
+
+    live = Config().live  # budget 0.7 s, coarsest cell 0.25 m
+    def done(depth: int, mesher_s: float, poisson_s: float, extent_m: float = 7.0) -> MeshDone:
+        return MeshDone(1, Path("."), None, mesh_s=mesher_s, depth=depth, poisson_s=poisson_s, extent_m=extent_m)
+
+    assert next_depth(live, 1.1, done(6, 1.0, 0.6), None) == 5  # over: coarser
+    assert next_depth(live, 1.1, done(5, 0.9, 0.3), 5) == 5  # over, but 0.25 m is depth 5 over 7.7 m: stays
+    assert next_depth(live, 1.1, done(6, 0.9, 0.3, 13.0), None) == 6  # the lab's 13 m: depth 6 is its coarsest
+    assert next_depth(live, 1.1, done(7, 0.9, 0.3, 13.0), None) == 6
+    fits = 0.7 - (LEVEL_COST - 1.0) * 0.1
+    assert next_depth(live, 1.1, done(5, fits - 0.01, 0.1), 5) == 6  # a level finer would fit: finer
+    assert next_depth(live, 1.1, done(5, fits + 0.01, 0.1), 5) == 5  # would not: stays
+    assert next_depth(live, 1.1, done(4, 0.2, 0.1), 5) is None  # the cell chose below the cap: no cap
+    unlimited = apply_overrides(Config(), {"live": {"version_budget_s": 0}}, "test").live
+    assert next_depth(unlimited, 1.1, done(6, 5.0, 4.0), None) is None  # no budget
+
+
 def test_guidance_words_and_regions():
     """Two blind squares on a grid: the larger first, each said from the pose (x forward, y left, z up)."""
     from limrsf.live import blind_regions, describe

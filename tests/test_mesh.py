@@ -117,10 +117,11 @@ def test_read_cloud_keeps_the_columns_it_uses(tmp_path):
 
 def test_voxel_filter_averages_and_sums():
     pts = np.array([[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.21, 0.0, 0.0]])
-    c = Cloud(pts, np.array([[0, 0, 0], [100, 200, 50], [7, 7, 7]], np.uint8), None, np.array([1, 3, 2]),
+    c = Cloud(pts, np.array([[0, 0, 0], [100, 200, 50], [7, 7, 7]], np.uint8), np.eye(3), np.array([1, 3, 2]),
               np.array([4, 5, 6]))
     v = voxel_down_sample(c, 0.1)
     order = np.argsort(v.points[:, 0])
+    np.testing.assert_allclose(v.normals[order], [[0.5**0.5, 0.5**0.5, 0.0], [0.0, 0.0, 1.0]])  # mean, unit
     np.testing.assert_allclose(v.points[order], [[0.02, 0.02, 0.02], [0.21, 0.0, 0.0]])
     np.testing.assert_array_equal(v.colors[order], [[50, 100, 25], [7, 7, 7]])
     np.testing.assert_array_equal(v.view_count[order], [3, 2])  # the most frames any of its points was seen in
@@ -372,6 +373,23 @@ def test_fast_mode_writes_every_output(fast_run):
     highlighted = read_mesh_ply(out / "mesh_highlighted.ply")
     blind = highlighted.properties["blind"] > 0
     assert blind.any() and np.all(highlighted.colors[blind] == [255, 0, 0])
+
+
+def test_a_cloud_in_memory_meshes_as_its_file(fast_run, room_cloud, tmp_path):
+    """`limrsf live`'s mesher hands the map to mesh_cloud as a Cloud: the same mesh as from the PLY it would be
+    written to (Poisson on one thread is deterministic), no input file in the report, the trajectory given."""
+    res, out = fast_run
+    mem = mesh_cloud(read_cloud(room_cloud), tmp_path, Config(), target_vertices=FAST_TARGET, show_progress=False,
+                     trajectory=room_cloud.with_name("poses.tum"))
+    a, b = read_mesh_ply(out / "mesh_full.ply"), read_mesh_ply(tmp_path / "mesh_full.ply")
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.properties["blind"], b.properties["blind"])
+    # the simplified mesh handed back is the one written (in float32 there)
+    np.testing.assert_allclose(mem.simplified.vertices, read_mesh_ply(tmp_path / "mesh_simplified.ply").vertices,
+                               atol=1e-5)
+    assert mem.simplified.n_vertices == res.counts["vertices_simplified"]
+    report = json.loads((tmp_path / "mesh_report.json").read_text())
+    assert report["input"] == {"path": None, "digest": None}
 
 
 def test_fast_mode_finds_the_true_blind_spots(fast_run, small_session):
