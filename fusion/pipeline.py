@@ -283,7 +283,7 @@ def colorize_session(session: str | Path | FrameSource, camera: str | Path | Cam
     timings["poses"] = time.monotonic() - t_start
     _check_poses_meet_camera(inputs.source, traj, fc)
     t = time.monotonic()
-    builder = _accumulate(inputs, traj, fc, occlusion, show_progress)
+    builder = accumulate(inputs, traj, fc, occlusion, show_progress)
     timings["map"] = time.monotonic() - t
     notes = _check_map(builder, inputs.source, traj, fc)
     t = time.monotonic()
@@ -337,8 +337,8 @@ def _check_poses_meet_camera(source: FrameSource, traj: Trajectory, fc: FusionCo
                           f"{_span(cam_t)}: different clocks? (fusion.camera_offset_ms)", source.path)
 
 
-def _accumulate(inputs: ColorizeInputs, traj: Trajectory, fc: FusionConfig, occlusion: str,
-                show_progress: bool) -> MapBuilder:
+def accumulate(inputs: ColorizeInputs, traj: Trajectory, fc: FusionConfig, occlusion: str = "footprint",
+               show_progress: bool = False) -> MapBuilder:
     """Every LiDAR frame of the session through a MapBuilder (deskew, pair, colourise, add to the map)."""
     source = inputs.source
     builder = MapBuilder(inputs.cam, inputs.T_camera_lidar, traj, fc, source.camera_mid_ns, source.camera_image,

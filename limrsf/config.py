@@ -522,16 +522,17 @@ class LiveConfig(_Section):
     block_m: Positive = 2.5  # ... the columns' side, metres
     mesher_threads: NonNegativeInt = 1  # the mesher process's OpenMP and Poisson threads (0: all cores); 1 leaves a core to the frames
     queue_frames: Count = 30  # LiDAR frames waiting to be mapped (3 s at 10 Hz); a frame beyond is dropped, counted
-    # While a version is made, the loop waits for it instead of mapping, as long as a quarter of the queue has not
-    # filled: mapping beside it slowed the mesher 1.3-2x on 2 cores; the frames are mapped after, before the next.
+    # While a version is made, the loop waits for it instead of mapping, as long as it can work off the frames queued
+    # meanwhile within half a period and a quarter of the queue has not filled: mapping beside it slowed the mesher
+    # on 2 cores (they share the memory bandwidth); the frames are mapped after, before the next version.
     yield_to_mesher: bool = True
     blind_regions: NonNegativeInt = 3  # largest connected blind regions on the status line and the topic
     blind_regions_topic: RosName = "/limrsf/blind_regions"  # std_msgs/String, JSON list of regions
     min_region_m2: NonNegative = 0.05  # blind regions smaller than this are not reported
     status_interval_s: Positive = 1.0  # status line refresh
     # A second kiss-icp deskewing each frame by the first's poses (fusion.odometry.GuardedOdometry): 5.1 -> 4.3 cm of
-    # trajectory error on the synthetic walk, at twice the odometry's time. Off: plain kiss-icp, as the issue has it;
-    # refined, the loop took 80-90 % of its core and versions waited behind the frames (docs/benchmarks.md).
+    # trajectory error on the synthetic walk, at twice the odometry's time. Off: plain kiss-icp, as the issue has it
+    # (31-36 ms a frame against 50-66 refined, docs/benchmarks.md); `refine_at_end` refines once after a replay.
     refine_odometry: bool = False
     # At the end of a replay, the frames registered once more deskewed by the loop's poses (the batch's refinement
     # pass) and the map made again, for the last version and the outputs (LiveLoop._refine_at_end).

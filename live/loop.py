@@ -368,34 +368,28 @@ class LiveLoop:
         truth, and refining as it goes took most of the loop's core. Not after odometry lost track (its chains
         restart) nor on the live rig (its frames are in the session recording: `limrsf colorize` remakes it)."""
         from limrsf.fusion.odometry import Odometry
-        from limrsf.fusion.pipeline import MapBuilder
+        from limrsf.fusion.pipeline import accumulate
 
         if not self.live.refine_at_end or self.odo.refine or self.camera is not None or self.odo.jumps \
                 or self.builder is None or self.feed.error is not None:  # a replay that ended early: as it came
             return
         t = time.monotonic()
-        src, b = self.inputs.source, self.builder
-        odo = Odometry(self.fusion, deskew_with=self.odo.trajectory())
-        builder = None
         if self.show_status:
             print(f"live: the {self.frames_mapped} frames registered once more (kiss-icp deskewed by the live poses) "
                   "for the last version", file=sys.stderr, flush=True)
+        odo = Odometry(self.cfg.fusion, deskew_with=self.odo.trajectory())
         try:
-            for frame in src.lidar_frames():
-                if odo.step(frame) is None:
-                    continue
-                traj = odo.trajectory()
-                if builder is None:
-                    builder = MapBuilder(self.inputs.cam, self.inputs.T_camera_lidar, traj, self.fusion,
-                                         b.camera_mid_ns, b.camera_image, src.meta, "footprint", b.camera_name)
-                builder.traj = traj
-                builder.process(frame)
+            for frame in self.inputs.source.lidar_frames():
+                odo.step(frame)
+            if len(odo.poses) < 2:
+                return
+            refined = odo.trajectory()
+            builder = accumulate(self.inputs, refined, self.cfg.fusion)  # as `limrsf colorize` maps with its poses
         except LimrsfError as exc:  # the replay read differently the second time: the live map is kept
             self.warnings.append(f"the frames were not registered once more at the end: {exc}")
             return
-        if builder is not None and len(odo.poses) >= 2:
-            self.builder, self._refined = builder, odo.trajectory()
-            self.refine_s = time.monotonic() - t
+        self.builder, self._refined = builder, refined
+        self.refine_s = time.monotonic() - t
 
     def _yield_to_mesher(self) -> bool:
         """While a version is being made and the queue has room (`live.yield_to_mesher`), wait for it (50 ms at a
@@ -585,7 +579,8 @@ class LiveLoop:
         fc = self.cfg.fusion
         if self.builder is not None:
             self.builder.map.write_ply(out / "colored.ply", fc.uncolored_gray, comments=(
-                "limrsf live: map frame, metres", "poses: kiss-icp odometry" + (", refined once at the end" if self._refined is not None else ""),
+                "limrsf live: map frame, metres",
+                "poses: kiss-icp odometry" + (", refined once at the end" if self._refined is not None else ""),
                 f"fusion {fc.fusion_method}, voxel {fc.voxel_size_m} m"))
             live = {"lidar": self.inputs.source.path} if self.camera is not None else {}
             write_provenance(out / "colored.ply", self.cfg, inputs, stage="live",
