@@ -6,8 +6,8 @@ track across the gaps and the map smeared. In a process of its own (spawned: the
 `fork` would copy half-way) the mesher takes one core and the frames the other.
 
 A job is a map snapshot (its PLY columns, meshed as they are: no file between the two processes); the answer is
-the mesh stage's files in the job's folder and what the loop needs to publish and report them (`MeshDone`). The process ignores SIGINT: Ctrl-C stops the loop, which then waits
-for the mesh being made (the last version), as before.
+the mesh stage's files in the job's folder and what the loop needs to publish and report them (`MeshDone`). The
+process ignores SIGINT: Ctrl-C stops the loop, which then waits for the mesh being made (the last version).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import numpy as np
 
 from limrsf.config import Config
 from limrsf.live.guidance import BlindRegion
+from limrsf.mesh.types import Cloud, Mesh
 from limrsf.trajectory import Trajectory
 
 
@@ -88,7 +89,7 @@ def make_version(job: MeshJob) -> MeshDone:
                     1024.0 * peak_memory_gb(), blocks=blocks, depth=depth, poisson_s=poisson_s, extent_m=cloud.extent_m)
 
 
-def _by_columns(job: MeshJob, cloud) -> tuple[Path, object, float, dict]:
+def _by_columns(job: MeshJob, cloud: Cloud) -> tuple[Path, Mesh, float, dict]:
     """An incremental version: the changed columns re-meshed (mesh.blocks), the union simplified and written as
     the mesh stage writes its files."""
     from limrsf.mesh.blocks import BlockMesher, write_union
@@ -125,7 +126,6 @@ def _ready() -> bool:
     import tempfile
 
     from limrsf.mesh.pipeline import mesh_cloud
-    from limrsf.mesh.types import Cloud
 
     g = np.arange(0.05, 3.0, 0.1)
     u, v = (a.ravel() for a in np.meshgrid(g, g))

@@ -26,9 +26,8 @@ def remove_statistical_outlier(cloud: Cloud, k: int, std_ratio: float) -> tuple[
 
 def _voxel_groups(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each point's voxel (0..M-1, numbered in key order), the points' order sorted by voxel, and where each
-    voxel's run starts in that order. Keys count
-    from the cloud's own minimum corner, so any extent packs into one int64 per point (fusion's absolute keys stop
-    at 26 km)."""
+    voxel's run starts in that order. Keys count from the cloud's own minimum corner, so any extent packs into one
+    int64 per point (fusion's absolute keys stop at 26 km)."""
     ijk = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
     dims = ijk.max(axis=0) + 1
     if np.prod(dims.astype(float)) < 2.0**62:
