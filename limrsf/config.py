@@ -504,7 +504,7 @@ class LiveConfig(_Section):
     # to a period for its version, then for the version: at the 2 s period, p95 under 3 s needs versions under
     # about 0.8 s with their delivery (docs/benchmarks.md).
     version_budget_s: NonNegative = 0.7
-    coarsest_cell_m: Positive = 0.25  # ... but no coarser than this cell: depth 5 in a 7 m room, 6 in the 12 m lab
+    coarsest_cell_m: Positive = 0.3  # ... but no coarser than this cell: depth 5 in a 7 m room, 6 in the 12 x 10 m lab (its map spans 15 m)
     # ... and their voxel filter (0: mesh.fast_voxel_size_m), with the support rule's tolerance at least this, as
     # the distance to the filtered points is measured: 0.08 m takes 2.5x fewer points through outlier removal and
     # the rules, at 0.00-0.02 less F1 on the tuning walks.
@@ -534,6 +534,12 @@ class LiveConfig(_Section):
     # trajectory error on the synthetic walk, at twice the odometry's time. Off: plain kiss-icp, as the issue has it
     # (31-36 ms a frame against 50-66 refined, docs/benchmarks.md); `refine_at_end` refines once after a replay.
     refine_odometry: bool = False
+    # kiss-icp's voxel while scanning; 0: from the scene, the first frame's 90th-percentile range / 15, not finer
+    # than the fusion section's nor coarser than 3x it (limrsf.live.loop.scanning_fusion). kiss-icp's time grows
+    # with the surface in view: in the 12 x 10 m lab (0.43 m) 36 ms of a core a frame against 68 at the fusion's
+    # 0.35 m, which had the loop take the mesher's core; in the small room it stays 0.35 m (a coarser one there
+    # moved the last mesh's blind set away from the batch's). The refinement at the end is at the fusion's voxel.
+    kiss_voxel_m: NonNegative = 0.0
     # At the end of a replay, the frames registered once more deskewed by the loop's poses (the batch's refinement
     # pass) and the map made again, for the last version and the outputs (LiveLoop._refine_at_end).
     refine_at_end: bool = True

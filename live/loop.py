@@ -45,9 +45,11 @@ from typing import Any
 import numpy as np
 
 from limrsf import __version__
-from limrsf.config import Config
+from limrsf.config import Config, FusionConfig
 from limrsf.errors import ConfigError, FusionError, LimrsfError, MeshError
 from limrsf.drivers.sources import FrameSource
+from limrsf.frames import LidarFrame
+from limrsf.fusion.odometry import GuardedOdometry, kiss_config
 from limrsf.fileio import write_text
 from limrsf.live.feed import Arrival, FrameFeed
 from limrsf.live.guidance import BlindRegion
@@ -59,6 +61,11 @@ MESHER_RESTARTS = 3  # a mesher process that died is restarted this often; then 
 # Poisson's time one octree level finer, as a multiple (measured on the small room's maps, one thread: depth 5 to 6
 # 0.2 to 0.6 s; a sphere's 6 to 7, x4.4): a level finer is tried only when even this much would fit the budget.
 LEVEL_COST = 3.0
+# kiss-icp's voxel while scanning from the scene (live.kiss_voxel_m 0): the first frame's 90th-percentile range over
+# this, no coarser than KISS_COARSEST x the fusion section's. The lab's 6.5 m gives 0.43 m (its trajectory error
+# as at 0.35 m, at half the time); the small room's 3.7 m stays at the fusion's 0.35 m.
+KISS_RANGE_PER_VOXEL = 15.0
+KISS_COARSEST = 3.0
 WORK_FOLDER = ".live-updates"  # inside --out: one folder per mesh version, the last one becomes `mesh/`
 
 
@@ -167,6 +174,21 @@ def next_depth(live, scale: float, done: MeshDone, cap: int | None) -> int | Non
     return cap
 
 
+def scanning_fusion(cfg: Config, first: LidarFrame | None = None) -> FusionConfig:
+    """The fusion section as the loop registers and maps with while scanning, from its `first` frame: merges of
+    `live.merge_rows`, and kiss-icp's voxel `live.kiss_voxel_m`, or with 0 the scene's: the frame's 90th-percentile
+    range / KISS_RANGE_PER_VOXEL, between the fusion section's voxel and KISS_COARSEST times it (kiss-icp's time
+    grows with the surface in view). The refinement at the end (`live.refine_at_end`) and the batch use the
+    fusion section as it is."""
+    voxel = cfg.live.kiss_voxel_m
+    if voxel <= 0 and first is not None and first.returns.any():
+        base = kiss_config(cfg.fusion).mapping.voxel_size
+        p90 = float(np.percentile(first.range_mm[first.returns], 90)) * 1e-3
+        voxel = float(np.clip(p90 / KISS_RANGE_PER_VOXEL, base, KISS_COARSEST * base))
+    return replace(cfg.fusion, merge_rows=cfg.live.merge_rows,
+                   kiss_voxel_size_m=voxel if voxel > 0 else cfg.fusion.kiss_voxel_size_m)
+
+
 def _versions_differ(cfg: Config) -> bool:
     """Whether a version made while scanning differs from the last one's making (which then follows it)."""
     fast, last = version_config(cfg, False), version_config(cfg, True)
@@ -178,8 +200,6 @@ class LiveLoop:
 
     def __init__(self, inputs, cfg: Config, work: Path, speed: float | None, serve_options: dict[str, Any] | None,
                  on_serving: Callable[[Any], None] | None, show_status: bool) -> None:
-        from limrsf.fusion.odometry import GuardedOdometry
-
         from limrsf.live.camera_buffer import CameraBuffer
 
         self.inputs, self.cfg, self.work = inputs, cfg, work
@@ -188,10 +208,8 @@ class LiveLoop:
         # A live camera is a stream: its newest frames are kept to pair LiDAR frames with (a recording has them all).
         self.camera = CameraBuffer(inputs.source.camera_frames, self.live.camera_frames_kept) \
             if inputs.source.kind == "live" else None
-        # kiss-icp (refined online if asked), restarted where it loses track
-        self.fusion = replace(cfg.fusion, merge_rows=self.live.merge_rows)
-        self.odo = GuardedOdometry(self.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
-                                   self.live.refine_odometry)
+        self.fusion = scanning_fusion(cfg)
+        self.odo: GuardedOdometry | None = None  # kiss-icp at the first frame: its voxel from the scene
         self.builder = None
         self.serve_options, self.on_serving = serve_options, on_serving
         self.server = None
@@ -231,6 +249,10 @@ class LiveLoop:
         from limrsf.fusion.pipeline import MapBuilder
 
         t = time.monotonic()
+        if self.odo is None:  # kiss-icp (refined online if asked), restarted where it loses track
+            self.fusion = scanning_fusion(self.cfg, a.frame)
+            self.odo = GuardedOdometry(self.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
+                                       self.live.refine_odometry)
         if self.odo.refine and self.feed.pending >= max(self.live.queue_frames // 2, 2):
             self.odo.stop_refining()  # falling behind: half the odometry's work, rather than dropping frames
             self.warnings.append(f"odometry refinement off from frame {a.index}: the loop could not keep up "
@@ -370,8 +392,8 @@ class LiveLoop:
         from limrsf.fusion.odometry import Odometry
         from limrsf.fusion.pipeline import accumulate
 
-        if not self.live.refine_at_end or self.odo.refine or self.camera is not None or self.odo.jumps \
-                or self.builder is None or self.feed.error is not None:  # a replay that ended early: as it came
+        if not self.live.refine_at_end or self.builder is None or self.odo.refine or self.camera is not None \
+                or self.odo.jumps or self.feed.error is not None:  # a replay that ended early: as it came
             return
         t = time.monotonic()
         if self.show_status:
@@ -560,6 +582,7 @@ class LiveLoop:
             # each version's octree depth, the last one's included (live.version_budget_s holds the others down)
             "depths": [u.depth for u in self.updates], "version_budget_s": self.live.version_budget_s,
             "refined_at_end_s": self.refine_s if self._refined is not None else None,
+            "kiss_voxel_m": kiss_config(self.fusion).mapping.voxel_size,  # while scanning (live.kiss_voxel_m)
             "incremental": self.blocks,
             "map_voxels": int(len(count)),
             "coverage": {"returns_p50": float(np.median(count)) if len(count) else 0.0,

@@ -158,7 +158,7 @@ def test_versions_held_to_the_time_budget():
     from limrsf.live.loop import LEVEL_COST, next_depth
     from limrsf.live.mesher import MeshDone
 
-    live = Config().live  # budget 0.7 s, coarsest cell 0.25 m
+    live = Config().live  # budget 0.7 s, coarsest cell 0.3 m
     def done(depth: int, mesher_s: float, poisson_s: float, extent_m: float = 7.0) -> MeshDone:
         return MeshDone(1, Path("."), None, mesh_s=mesher_s, depth=depth, poisson_s=poisson_s, extent_m=extent_m)
 
@@ -166,12 +166,41 @@ def test_versions_held_to_the_time_budget():
     assert next_depth(live, 1.1, done(5, 0.9, 0.3), 5) == 5  # over, but 0.25 m is depth 5 over 7.7 m: stays
     assert next_depth(live, 1.1, done(6, 0.9, 0.3, 13.0), None) == 6  # the lab's 13 m: depth 6 is its coarsest
     assert next_depth(live, 1.1, done(7, 0.9, 0.3, 13.0), None) == 6
+    assert next_depth(live, 1.1, done(7, 0.9, 0.3, 15.2), None) == 6  # the lab's map spans 15.2 m: still 6
     fits = 0.7 - (LEVEL_COST - 1.0) * 0.1
     assert next_depth(live, 1.1, done(5, fits - 0.01, 0.1), 5) == 6  # a level finer would fit: finer
     assert next_depth(live, 1.1, done(5, fits + 0.01, 0.1), 5) == 5  # would not: stays
     assert next_depth(live, 1.1, done(4, 0.2, 0.1), 5) is None  # the cell chose below the cap: no cap
     unlimited = apply_overrides(Config(), {"live": {"version_budget_s": 0}}, "test").live
     assert next_depth(unlimited, 1.1, done(6, 5.0, 4.0), None) is None  # no budget
+
+
+def test_odometry_while_scanning_takes_its_voxel_from_the_scene(small_session):
+    """kiss-icp while scanning (live.kiss_voxel_m 0): the first frame's 90th-percentile range / 15, between the
+    fusion section's voxel and 3x it: the small room's 3.7 m keeps the fusion's 0.35 m, a frame of twice the
+    ranges (a room twice the size) gets 2 x 3.7 / 15 = 0.49 m; a voxel given is taken as it is. The refinement at
+    the end registers with the fusion section itself, as the batch does."""
+    from dataclasses import replace
+
+    from limrsf.drivers.sources import open_source
+    from limrsf.fusion.odometry import kiss_config
+    from limrsf.live.loop import scanning_fusion
+
+    cfg = Config()
+    base = kiss_config(cfg.fusion).mapping.voxel_size  # max range / 100
+    first = next(iter(open_source(small_session).lidar_frames()))
+    p90 = np.percentile(first.range_mm[first.returns], 90) * 1e-3
+    assert 3.0 < p90 < 0.35 * 15  # the small room
+    voxel = lambda c, f=None: kiss_config(scanning_fusion(c, f)).mapping.voxel_size  # noqa: E731
+    assert voxel(cfg, first) == pytest.approx(base)
+    assert voxel(cfg) == pytest.approx(base)  # before a frame: the fusion section's
+    wide = replace(first, range_mm=first.range_mm * 2)
+    assert voxel(cfg, wide) == pytest.approx(2 * p90 / 15, rel=1e-3)
+    far = replace(first, range_mm=first.range_mm * 20)
+    assert voxel(cfg, far) == pytest.approx(3 * base)  # at most 3x
+    given = apply_overrides(cfg, {"live": {"kiss_voxel_m": 0.5}}, "test")
+    assert voxel(given, first) == pytest.approx(0.5)
+    assert scanning_fusion(cfg, first).merge_rows == cfg.live.merge_rows
 
 
 def test_guidance_words_and_regions():
