@@ -19,6 +19,10 @@ Printed: per session, the mean F1 over its snapshots and the mean seconds per ve
 0 (its 30 s walk) tuned `live.fast_cell_m` and `live.fast_voxel_m`; the others are held out.
 
     .venv/bin/python bench/bench_live_versions.py [--seeds 101,0:30,100,102,103]
+    .venv/bin/python bench/bench_live_versions.py --lab --seeds 101,100 --every 4 --settings cell,budget
+
+`--lab`: the paper's 12 x 10 m lab instead (its 90 s walk), every `--every`-th snapshot, with the `--settings`
+named (the lab's snapshots take seconds each; the last version's tens).
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ from common import cached_session, load_line, machine_line  # bench/ is on sys.p
 TUNING = {"101", "0:30"}
 
 
-def _snapshots(session: Path, cfg, keep: Path) -> tuple[Path, list]:
+def _snapshots(session: Path, cfg, keep: Path, every: int = 1) -> tuple[Path, list]:
     """Replay `session` at 1x; copy every map snapshot made while scanning into `keep`; the run's poses.tum and
     each snapshot's configuration as the run made it."""
     from limrsf.live import loop
@@ -51,7 +55,7 @@ def _snapshots(session: Path, cfg, keep: Path) -> tuple[Path, list]:
     made = []
 
     def keeping(self, job):
-        if job.cfg != last:
+        if job.cfg != last and (job.version - 1) % every == 0:
             write_ply(keep / f"snap_{job.version:03d}.ply", job.columns)
             made.append(job.cfg)
         return submit(self, job)
@@ -100,41 +104,53 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="101,0:30,100,102,103",
                     help="small-room seeds, comma-separated; SEED:S simulates an S-second walk")
+    ap.add_argument("--lab", action="store_true", help="the paper's 12 x 10 m lab (its 90 s walk) instead")
+    ap.add_argument("--every", type=int, default=1, help="every K-th snapshot only (1: all)")
+    ap.add_argument("--settings", default="before,cell,budget,last", help="which settings, comma-separated")
     args = ap.parse_args()
     from limrsf.config import Config
 
     print(machine_line())
     cfg = Config()
+    keys = ("before", "cell", "budget", "last")
+    unknown = set(args.settings.split(",")) - set(keys)
+    if unknown:
+        ap.error(f"unknown settings {sorted(unknown)}: choose from {', '.join(keys)}")
+    keys = tuple(k for k in keys if k in args.settings.split(","))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for spec in args.seeds.split(","):
             seed, _, dur = spec.partition(":")
-            scfg, name = cfg, f"small-{seed}"
+            scfg, name = cfg, f"{'lab' if args.lab else 'small'}-{seed}"
             if dur:
                 scfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, small_duration_s=float(dur)))
                 name += f"-{float(dur):g}s"
-            session = cached_session(name, scfg, int(seed), True)
+            session = cached_session(name, scfg, int(seed), not args.lab)
             keep = Path(tmp) / name
             keep.mkdir()
-            poses, made = _snapshots(session, cfg, keep)
+            poses, made = _snapshots(session, cfg, keep, args.every)
             snaps = sorted(keep.glob("snap_*.ply"))
             row = {"seed": spec, "role": "tuning" if spec in TUNING else "held out", "n": len(snaps),
                    "depths": [c.mesh.fast_max_depth if c.mesh.fast_max_depth < cfg.mesh.fast_max_depth else None
                               for c in made]}
             for label, (vcfg, use_traj) in _settings(cfg).items():
+                if label not in keys:
+                    row[label] = (float("nan"), float("nan"))
+                    continue
                 cfgs = made if vcfg is None else [vcfg] * len(snaps)
                 row[label] = _score(session, snaps, poses, cfgs, use_traj, keep / label)
             rows.append(row)
             print(f"  {spec}: {row}", file=sys.stderr, flush=True)
     print()
-    print(f"small room; versions' settings now: map normals {cfg.live.map_normals}, Poisson cell "
+    room = "the paper's lab" if args.lab else "small room"
+    print(f"{room}{'' if args.every == 1 else f', every {args.every}th snapshot'}; versions' settings now: map normals {cfg.live.map_normals}, Poisson cell "
           f"{cfg.live.fast_cell_m} m, voxel {cfg.live.fast_voxel_m} m, {cfg.live.outlier_k} outlier neighbours, budget "
           f"{cfg.live.version_budget_s} s; the last version's: cell {cfg.mesh.fast_cell_m} m, voxel "
           f"{cfg.mesh.fast_voxel_size_m} m")
     print()
-    keys = ("before", "cell", "budget", "last")
-    print("| seed | role | snapshots | depths the budget held them to (- : the cell's) | truth F1 before / cell / "
-          "budget / last | s per version before / cell / budget / last |")
+    names = " / ".join(keys)
+    print(f"| seed | role | snapshots | depths the budget held them to (- : the cell's) | truth F1 {names} | "
+          f"s per version {names} |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         f = " / ".join(f"{r[k][0]:.3f}" for k in keys)
@@ -144,12 +160,17 @@ def main() -> int:
               f"{d} | {f} | {s} |")
     held = [r for r in rows if r["role"] == "held out"]
     if held:
-        gain = np.mean([r["cell"][0] - r["before"][0] for r in held])
-        cost = np.mean([r["budget"][0] - r["cell"][0] for r in held])
-        speed = np.mean([r["before"][1] / r["cell"][1] for r in held])
+        said = []
+        if {"before", "cell"} <= set(keys):
+            said.append(f"truth F1 cell - before {np.mean([r['cell'][0] - r['before'][0] for r in held]):+.3f}")
+        if {"cell", "budget"} <= set(keys):
+            said.append(f"budget - cell {np.mean([r['budget'][0] - r['cell'][0] for r in held]):+.3f}")
+        if {"before", "cell"} <= set(keys):
+            said.append(f"before / cell time per version x{np.mean([r['before'][1] / r['cell'][1] for r in held]):.2f}")
+        if {"cell", "budget"} <= set(keys):
+            said.append(f"cell / budget time per version x{np.mean([r['cell'][1] / r['budget'][1] for r in held]):.2f}")
         print()
-        print(f"held out: truth F1 cell - before {gain:+.3f}, budget - cell {cost:+.3f} (means); before / cell time "
-              f"per version x{speed:.2f} (mean)")
+        print("held out (means): " + ", ".join(said))
     print(load_line())
     return 0
 

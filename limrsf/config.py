@@ -329,7 +329,7 @@ class MeshConfig(_Section):
     """
 
     # The paper (--paper)
-    outlier_k: Count = 20
+    outlier_k: NonNegativeInt = 20  # statistical outlier removal's neighbours (Eq. 1-2); 0: none
     outlier_std_ratio: Positive = 2.0
     normal_radius_m: Positive = 0.5
     normal_max_nn: Count = 30  # neighbours at most within the radius (Open3D's hybrid search; the paper gives the radius)
@@ -509,9 +509,10 @@ class LiveConfig(_Section):
     # the distance to the filtered points is measured: 0.08 m takes 2.5x fewer points through outlier removal and
     # the rules, at 0.00-0.02 less F1 on the tuning walks.
     fast_voxel_m: NonNegative = 0.08
-    # ... and their outlier removal's neighbours (0: mesh.outlier_k): at that voxel, 10 span about the neighbourhood
-    # the paper's 20 span at 0.05 m; 0.1 s less a version at the same F1 (+0.001 mean over four walks).
-    outlier_k: NonNegativeInt = 10
+    # ... and their outlier removal's neighbours (0: none). The voxel map's averaging and the prune step leave it
+    # little: without it the versions scored +0.008 F1 against the truth on three held-out walks (-0.013 to +0.035)
+    # in 10-23 % less time (10 neighbours before, the paper's 20 before that).
+    outlier_k: NonNegativeInt = 0
     # The versions made while scanning take the map's normals (each return's, from its frame's organised grid,
     # facing its sensor) instead of estimating and orienting them anew: a third of a version's time.
     map_normals: bool = True

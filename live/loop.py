@@ -143,7 +143,7 @@ def peak_rss_mb() -> float:
 def version_config(cfg: Config, final: bool, depth: int | None = None) -> Config:
     """The configuration a mesh version is made with: for the versions made while scanning, the live section's
     coarser Poisson cell, voxel filter and outlier neighbours (`live.fast_cell_m`, `live.fast_voxel_m`,
-    `live.outlier_k`; the support rule's tolerance at least the voxel, as its distances are to the filtered points),
+    `live.outlier_k`, 0: no outlier removal; the support rule's tolerance at least the voxel, as its distances are to the filtered points),
     and octree depth at most `depth` (the budget's: `next_depth`); the mesh section's own for the last one. Both with
     Poisson on the mesher's threads (`live.mesher_threads`; one: none of PoissonRecon's random crashes)."""
     m, live = cfg.mesh, cfg.live
@@ -154,7 +154,7 @@ def version_config(cfg: Config, final: bool, depth: int | None = None) -> Config
     depths = {} if depth is None else {"fast_max_depth": depth, "fast_min_depth": min(m.fast_min_depth, depth)}
     return replace(cfg, mesh=replace(m, fast_cell_m=live.fast_cell_m or m.fast_cell_m, fast_voxel_size_m=voxel,
                                      support_tolerance_m=max(m.support_tolerance_m, voxel), poisson_threads=threads,
-                                     outlier_k=live.outlier_k or m.outlier_k, **depths))
+                                     outlier_k=live.outlier_k, **depths))
 
 
 def next_depth(live, scale: float, done: MeshDone, cap: int | None) -> int | None:

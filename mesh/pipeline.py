@@ -194,7 +194,8 @@ def _filter(cloud: Cloud, m: MeshConfig, paper: bool, steps: _Steps) -> tuple[Cl
     steps.start("filter")
     if not paper:
         cloud = voxel_down_sample(cloud, m.fast_voxel_size_m)
-    kept, removed = remove_statistical_outlier(cloud, m.outlier_k, m.outlier_std_ratio)
+    kept, removed = remove_statistical_outlier(cloud, m.outlier_k, m.outlier_std_ratio) if m.outlier_k > 0 \
+        else (cloud, 0)
     steps.done(f"{len(kept):,} points ({removed:,} outliers removed)")
     return kept, removed
 

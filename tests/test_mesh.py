@@ -139,6 +139,23 @@ def test_statistical_outlier_removal_drops_far_points():
     assert removed == 3 and len(kept) == 2000  # measured: the plane stays whole
 
 
+def test_the_filter_step_without_outlier_removal_keeps_every_voxel():
+    """mesh.outlier_k 0 (the live versions' default): the filter step is the voxel filter alone."""
+    from dataclasses import replace
+
+    from limrsf.mesh.pipeline import _filter, _Steps
+
+    rng = np.random.default_rng(1)
+    plane = np.c_[rng.uniform(0, 1, (2000, 2)), rng.normal(0, 0.002, 2000)]
+    cloud = Cloud(np.vstack([plane, [[0.5, 0.5, 0.5], [2.0, 2.0, 0.0]]]))
+    m = Config().mesh
+    voxels = len(voxel_down_sample(cloud, m.fast_voxel_size_m))
+    kept, removed = _filter(cloud, m, False, _Steps(False))
+    assert removed >= 2 and len(kept) == voxels - removed
+    kept, removed = _filter(cloud, replace(m, outlier_k=0), False, _Steps(False))
+    assert removed == 0 and len(kept) == voxels
+
+
 # ---- normals ---------------------------------------------------------------------------------------------------
 
 def test_trajectory_orients_the_rooms_normals(room_cloud, small_session):
