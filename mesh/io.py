@@ -67,8 +67,9 @@ def cloud_from_columns(vert: dict[str, np.ndarray], warnings: list[str] | None =
     normals = None
     if {"nx", "ny", "nz"} <= vert.keys():
         n = np.stack([vert["nx"], vert["ny"], vert["nz"]], axis=1).astype(np.float64)
-        length = np.linalg.norm(n, axis=1)
-        if np.all(np.isfinite(length[finite])) and np.all(length[finite] > 0.5):
+        length = np.sqrt(np.einsum("ij,ij->i", n, n))
+        ok = np.isfinite(length) & (length > 0.5)
+        if ok.all() or ok[finite].all():
             normals = n / length[:, None]
         else:
             warnings.append("the cloud's normals (nx, ny, nz) are not all unit vectors: estimated anew")

@@ -7,6 +7,7 @@ mesh may lack are None.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -36,10 +37,11 @@ class Cloud:
     def with_normals(self, normals: np.ndarray) -> Cloud:
         return replace(self, normals=normals)
 
-    @property
+    @cached_property
     def extent_m(self) -> float:
-        """Longest side of the axis-aligned bounding box."""
-        return float(np.ptp(self.points, axis=0).max()) if len(self.points) else 0.0
+        """Longest side of the axis-aligned bounding box (once per cloud: the mesh stage asks four times, 0.1 s of
+        a live version over the lab's map)."""
+        return float((self.points.max(axis=0) - self.points.min(axis=0)).max()) if len(self.points) else 0.0
 
 
 @dataclass(frozen=True)
