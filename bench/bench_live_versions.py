@@ -143,7 +143,8 @@ def main() -> int:
             print(f"  {spec}: {row}", file=sys.stderr, flush=True)
     print()
     room = "the paper's lab" if args.lab else "small room"
-    print(f"{room}{'' if args.every == 1 else f', every {args.every}th snapshot'}; versions' settings now: map normals {cfg.live.map_normals}, Poisson cell "
+    every = "" if args.every == 1 else f", every {args.every}th snapshot"
+    print(f"{room}{every}; versions' settings now: map normals {cfg.live.map_normals}, Poisson cell "
           f"{cfg.live.fast_cell_m} m, voxel {cfg.live.fast_voxel_m} m, {cfg.live.outlier_k} outlier neighbours, budget "
           f"{cfg.live.version_budget_s} s; the last version's: cell {cfg.mesh.fast_cell_m} m, voxel "
           f"{cfg.mesh.fast_voxel_size_m} m")

@@ -504,7 +504,9 @@ class LiveConfig(_Section):
     # to a period for its version, then for the version: at the 2 s period, p95 under 3 s needs versions under
     # about 0.8 s with their delivery (docs/benchmarks.md).
     version_budget_s: NonNegative = 0.7
-    coarsest_cell_m: Positive = 0.3  # ... but no coarser than this cell: depth 5 in a 7 m room, 6 in the 12 x 10 m lab (its map spans 15 m)
+    # ... but no coarser than this cell: depth 5 in a 7 m room, 6 in the 12 x 10 m lab (its map spans 15 m: 0.25 m
+    # was still depth 7 there)
+    coarsest_cell_m: Positive = 0.3
     # ... and their voxel filter (0: mesh.fast_voxel_size_m), with the support rule's tolerance at least this, as
     # the distance to the filtered points is measured: 0.08 m takes 2.5x fewer points through outlier removal and
     # the rules, at 0.00-0.02 less F1 on the tuning walks.

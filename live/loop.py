@@ -2,8 +2,9 @@
 (`open_live_inputs`) or a recording replayed on its sensor clock.
 
 Besides the frame reader (`FrameFeed`) and, for the live rig, the camera reader (`CameraBuffer`):
-- the loop (the caller's thread): takes each frame from the bounded queue, registers it (plain kiss-icp, guarded
-  against losing track: `fusion.odometry.GuardedOdometry`; a frame after a jump is warned about and not mapped),
+- the loop (the caller's thread): takes each frame from the bounded queue, registers it (plain kiss-icp at a voxel
+  from the scene, `scanning_fusion`; guarded against losing track: `fusion.odometry.GuardedOdometry`; a frame after
+  a jump is warned about and not mapped),
   then deskews, colourises and fuses it into the voxel map (`MapBuilder`, with the trajectory so far); the voxels'
   return counts are the coverage map (`point_count` in colored.ply). No frame for `live.silent_after_s`: said, and
   the last mesh stays served. While a version is being made and the queue has room, the loop waits for it rather
@@ -143,9 +144,10 @@ def peak_rss_mb() -> float:
 def version_config(cfg: Config, final: bool, depth: int | None = None) -> Config:
     """The configuration a mesh version is made with: for the versions made while scanning, the live section's
     coarser Poisson cell, voxel filter and outlier neighbours (`live.fast_cell_m`, `live.fast_voxel_m`,
-    `live.outlier_k`, 0: no outlier removal; the support rule's tolerance at least the voxel, as its distances are to the filtered points),
-    and octree depth at most `depth` (the budget's: `next_depth`); the mesh section's own for the last one. Both with
-    Poisson on the mesher's threads (`live.mesher_threads`; one: none of PoissonRecon's random crashes)."""
+    `live.outlier_k`, 0: no outlier removal; the support rule's tolerance at least the voxel, as its distances are
+    to the filtered points), and octree depth at most `depth` (the budget's: `next_depth`); the mesh section's own
+    for the last one. Both with Poisson on the mesher's threads (`live.mesher_threads`; one: none of PoissonRecon's
+    random crashes)."""
     m, live = cfg.mesh, cfg.live
     threads = live.mesher_threads or m.poisson_threads
     if final:
