@@ -539,8 +539,8 @@ class LiveConfig(_Section):
     refine_odometry: bool = False
     # kiss-icp's voxel while scanning; 0: from the scene, the first frame's 90th-percentile range / 15, not finer
     # than the fusion section's nor coarser than 3x it (limrsf.live.loop.scanning_fusion). kiss-icp's time grows
-    # with the surface in view: in the 12 x 10 m lab (0.43 m) 36 ms of a core a frame against 68 at the fusion's
-    # 0.35 m, which had the loop take the mesher's core; in the small room it stays 0.35 m (a coarser one there
+    # with the surface in view: the 12 x 10 m lab gets 0.41 m (at 0.45 m, 36 ms of a core a frame against 68 at the
+    # fusion's 0.35 m, which had the loop take the mesher's core); the small room keeps 0.35 m (a coarser one there
     # moved the last mesh's blind set away from the batch's). The refinement at the end is at the fusion's voxel.
     kiss_voxel_m: NonNegative = 0.0
     # At the end of a replay, the frames registered once more deskewed by the loop's poses (the batch's refinement

@@ -252,6 +252,9 @@ class LiveLoop:
 
         t = time.monotonic()
         if self.odo is None:  # kiss-icp (refined online if asked), restarted where it loses track
+            if not a.frame.returns.any():  # its voxel from the first frame that shows the scene
+                self.frames_skipped += 1
+                return
             self.fusion = scanning_fusion(self.cfg, a.frame)
             self.odo = GuardedOdometry(self.fusion, self.live.max_speed_m_s, self.live.max_turn_deg_s,
                                        self.live.refine_odometry)
